@@ -1,0 +1,828 @@
+//! Time integration schemes (SPEC §6), written against a state and a
+//! right-hand side only: they know nothing of meshes or springs.
+//!
+//! The state is a second-order system split into positions `x` and velocities
+//! `v` (same length): dx/dt = `velocity(t, x, v)`, dv/dt = `acceleration(t, x, v)`.
+//! First-order schemes treat (x, v) as one vector; the symplectic schemes use
+//! the split. A step reads `(x, v)` and writes `(x_out, v_out)`; the caller
+//! commits the result only when it is finite (the blow-up guard in `sim`).
+//! `Integrator` owns every stage buffer: a step never allocates.
+
+/// The right-hand side of a second-order system.
+pub trait Dynamics {
+    /// Length of `x` (and of `v`).
+    fn len(&self) -> usize;
+    /// dx/dt. Most systems return `v`; a prescribed external velocity field
+    /// adds to it (the impulse method, SPEC §3).
+    fn velocity(&mut self, t: f64, x: &[f64], v: &[f64], dx: &mut [f64]);
+    /// dv/dt.
+    fn acceleration(&mut self, t: f64, x: &[f64], v: &[f64], dv: &mut [f64]);
+    /// True when `velocity` is exactly `v`; schemes then skip that pass.
+    fn velocity_is_v(&self) -> bool {
+        false
+    }
+    /// True when `acceleration` does not depend on `v` or `t` (no damping, no
+    /// time-dependent drive): velocity Verlet may then reuse the end-of-step
+    /// force as the next step's start force, exactly.
+    fn acceleration_depends_on_x_only(&self) -> bool {
+        false
+    }
+}
+
+/// Integration scheme names of the CLI contract.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Scheme {
+    /// Forward Euler, order 1 (amplifies oscillations: χ² = 1 + h²).
+    Euler,
+    /// The paper's 2nd-order predictor–corrector (Heun): χ² = 1 + h⁴/4.
+    Heun,
+    /// Classical Runge–Kutta, order 4: χ² = 1 − h⁶/72 + h⁸/576.
+    Rk4,
+    /// Semi-implicit (symplectic) Euler, order 1, one force per step.
+    SymplecticEuler,
+    /// Velocity Verlet (leapfrog), order 2, symplectic, one force per step.
+    Verlet,
+    /// Yoshida's 4th-order composition of three Verlet steps.
+    Yoshida4,
+    /// Adaptive Dormand–Prince 5(4): sub-steps inside Δt to a tolerance.
+    Rk45,
+    /// Linearly implicit (Baraff–Witkin) backward Euler, matrix-free CG.
+    ImplicitEuler,
+}
+
+impl Scheme {
+    pub const ALL: [Scheme; 8] = [
+        Self::Euler,
+        Self::Heun,
+        Self::Rk4,
+        Self::SymplecticEuler,
+        Self::Verlet,
+        Self::Yoshida4,
+        Self::Rk45,
+        Self::ImplicitEuler,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Euler => "euler",
+            Self::Heun => "heun",
+            Self::Rk4 => "rk4",
+            Self::SymplecticEuler => "symplectic-euler",
+            Self::Verlet => "verlet",
+            Self::Yoshida4 => "yoshida4",
+            Self::Rk45 => "rk45",
+            Self::ImplicitEuler => "implicit-euler",
+        }
+    }
+
+    pub fn from_name(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|m| m.name() == s)
+    }
+
+    /// Names joined for error messages.
+    pub fn names() -> String {
+        Self::ALL.map(|s| s.name()).join(", ")
+    }
+
+    /// Order of accuracy for smooth problems.
+    pub fn order(self) -> u32 {
+        match self {
+            Self::Euler | Self::SymplecticEuler | Self::ImplicitEuler => 1,
+            Self::Heun | Self::Verlet => 2,
+            Self::Rk4 | Self::Yoshida4 => 4,
+            Self::Rk45 => 5,
+        }
+    }
+
+    /// Force (acceleration) evaluations per step for a fixed-step scheme
+    /// (Verlet counts its reused force as none). Adaptive and implicit
+    /// schemes report their actual count per step instead.
+    pub fn evals_per_step(self) -> u32 {
+        match self {
+            Self::Euler | Self::SymplecticEuler | Self::Verlet => 1,
+            Self::Heun => 2,
+            Self::Yoshida4 => 3,
+            Self::Rk4 => 4,
+            Self::Rk45 => 6,
+            Self::ImplicitEuler => 2,
+        }
+    }
+
+    /// Largest stable ωΔt on the imaginary axis (undamped oscillation),
+    /// from the schemes' stability polynomials; 0 means unstable for every step.
+    pub fn imaginary_axis_limit(self) -> f64 {
+        match self {
+            Self::Euler | Self::Heun => 0.0,
+            Self::Rk4 => 2.0 * std::f64::consts::SQRT_2,
+            Self::SymplecticEuler | Self::Verlet => 2.0,
+            // Yoshida's composition: stable while each substep's w ωΔt stays
+            // inside the leapfrog's map; the largest |w| is 1.7024 (w0).
+            Self::Yoshida4 => 1.5734,
+            Self::Rk45 => f64::INFINITY,
+            Self::ImplicitEuler => f64::INFINITY,
+        }
+    }
+
+    /// True for the schemes that keep energy error bounded (no secular drift)
+    /// on conservative problems.
+    pub fn is_symplectic(self) -> bool {
+        matches!(self, Self::SymplecticEuler | Self::Verlet | Self::Yoshida4)
+    }
+}
+
+/// What one step did.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepInfo {
+    /// Acceleration (force) evaluations.
+    pub evals: u32,
+    /// Internal sub-steps (adaptive scheme), 1 otherwise.
+    pub substeps: u32,
+    /// CG iterations (implicit scheme), 0 otherwise.
+    pub linear_iters: u32,
+}
+
+/// Options of the adaptive and implicit schemes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SchemeOptions {
+    /// Local error tolerance of `rk45` (mixed absolute/relative), dimensionless.
+    pub rk45_tolerance: f64,
+    /// Relative residual at which the implicit step's CG stops.
+    pub cg_tolerance: f64,
+    /// Iteration cap of the implicit step's CG.
+    pub cg_max_iters: u32,
+}
+
+impl Default for SchemeOptions {
+    fn default() -> Self {
+        Self {
+            rk45_tolerance: 1e-8,
+            cg_tolerance: 1e-10,
+            cg_max_iters: 200,
+        }
+    }
+}
+
+/// Stage buffers for every scheme, sized once for a system of length `n`.
+#[derive(Debug, Clone)]
+pub struct Integrator {
+    n: usize,
+    pub options: SchemeOptions,
+    xt: Vec<f64>,
+    vt: Vec<f64>,
+    kx: Vec<f64>,
+    kv: Vec<f64>,
+    ax: Vec<f64>,
+    av: Vec<f64>,
+    /// Dormand–Prince stages (7 × 2n) and the error estimate.
+    dp: Vec<Vec<f64>>,
+    /// Conjugate-gradient vectors for the implicit step.
+    cg: [Vec<f64>; 5],
+    /// Acceleration at the start of the next Verlet step, when still valid.
+    verlet_cache: Option<Vec<f64>>,
+    verlet_cache_valid: bool,
+    /// Suggested first sub-step of rk45 (carried across steps).
+    rk45_h: f64,
+}
+
+impl Integrator {
+    pub fn new(n: usize) -> Self {
+        let z = || vec![0.0; n];
+        Self {
+            n,
+            options: SchemeOptions::default(),
+            xt: z(),
+            vt: z(),
+            kx: z(),
+            kv: z(),
+            ax: z(),
+            av: z(),
+            dp: Vec::new(),
+            cg: [z(), z(), z(), z(), z()],
+            verlet_cache: Some(z()),
+            verlet_cache_valid: false,
+            rk45_h: 0.0,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.n
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
+    /// Forget anything carried between steps (after the state or the
+    /// parameters were changed from outside).
+    pub fn invalidate(&mut self) {
+        self.verlet_cache_valid = false;
+        self.rk45_h = 0.0;
+    }
+
+    /// Advances `(x, v)` at time `t` by `dt` with `scheme`, writing the new
+    /// state to `(x_out, v_out)`. Never allocates after the first rk45 step.
+    pub fn step<D: Dynamics + ?Sized>(
+        &mut self,
+        scheme: Scheme,
+        sys: &mut D,
+        t: f64,
+        dt: f64,
+        x: &[f64],
+        v: &[f64],
+        x_out: &mut [f64],
+        v_out: &mut [f64],
+    ) -> StepInfo {
+        debug_assert_eq!(x.len(), self.n);
+        if !matches!(scheme, Scheme::Verlet | Scheme::Yoshida4) {
+            self.verlet_cache_valid = false;
+        }
+        match scheme {
+            Scheme::Euler => self.euler(sys, t, dt, x, v, x_out, v_out),
+            Scheme::Heun => self.heun(sys, t, dt, x, v, x_out, v_out),
+            Scheme::Rk4 => self.rk4(sys, t, dt, x, v, x_out, v_out),
+            Scheme::SymplecticEuler => self.symplectic_euler(sys, t, dt, x, v, x_out, v_out),
+            Scheme::Verlet => {
+                let evals = self.verlet(sys, t, dt, x, v, x_out, v_out);
+                StepInfo {
+                    evals,
+                    substeps: 1,
+                    linear_iters: 0,
+                }
+            }
+            Scheme::Yoshida4 => self.yoshida4(sys, t, dt, x, v, x_out, v_out),
+            Scheme::Rk45 => self.rk45(sys, t, dt, x, v, x_out, v_out),
+            Scheme::ImplicitEuler => self.implicit_euler(sys, t, dt, x, v, x_out, v_out),
+        }
+    }
+
+    fn vel<D: Dynamics + ?Sized>(sys: &mut D, t: f64, x: &[f64], v: &[f64], out: &mut [f64]) {
+        if sys.velocity_is_v() {
+            out.copy_from_slice(v);
+        } else {
+            sys.velocity(t, x, v, out);
+        }
+    }
+
+    fn euler<D: Dynamics + ?Sized>(
+        &mut self,
+        sys: &mut D,
+        t: f64,
+        dt: f64,
+        x: &[f64],
+        v: &[f64],
+        xo: &mut [f64],
+        vo: &mut [f64],
+    ) -> StepInfo {
+        Self::vel(sys, t, x, v, &mut self.kx);
+        sys.acceleration(t, x, v, &mut self.kv);
+        for i in 0..self.n {
+            xo[i] = x[i] + dt * self.kx[i];
+            vo[i] = v[i] + dt * self.kv[i];
+        }
+        StepInfo {
+            evals: 1,
+            substeps: 1,
+            linear_iters: 0,
+        }
+    }
+
+    /// Predictor–corrector: y* = y + Δt f(y); y' = y + Δt/2 (f(y) + f(y*)).
+    fn heun<D: Dynamics + ?Sized>(
+        &mut self,
+        sys: &mut D,
+        t: f64,
+        dt: f64,
+        x: &[f64],
+        v: &[f64],
+        xo: &mut [f64],
+        vo: &mut [f64],
+    ) -> StepInfo {
+        Self::vel(sys, t, x, v, &mut self.kx);
+        sys.acceleration(t, x, v, &mut self.kv);
+        for i in 0..self.n {
+            self.xt[i] = x[i] + dt * self.kx[i];
+            self.vt[i] = v[i] + dt * self.kv[i];
+        }
+        Self::vel(sys, t + dt, &self.xt, &self.vt, &mut self.ax);
+        sys.acceleration(t + dt, &self.xt, &self.vt, &mut self.av);
+        let h = 0.5 * dt;
+        for i in 0..self.n {
+            xo[i] = x[i] + h * (self.kx[i] + self.ax[i]);
+            vo[i] = v[i] + h * (self.kv[i] + self.av[i]);
+        }
+        StepInfo {
+            evals: 2,
+            substeps: 1,
+            linear_iters: 0,
+        }
+    }
+
+    /// Classical RK4, with the weighted sum accumulated in the output buffers
+    /// as the stages go, so only one stage derivative is live at a time.
+    fn rk4<D: Dynamics + ?Sized>(
+        &mut self,
+        sys: &mut D,
+        t: f64,
+        dt: f64,
+        x: &[f64],
+        v: &[f64],
+        xo: &mut [f64],
+        vo: &mut [f64],
+    ) -> StepInfo {
+        let n = self.n;
+        let identity = sys.velocity_is_v();
+        // Stage 1: k1 = f(y); out = y + Δt/6 k1; yt = y + Δt/2 k1.
+        sys.acceleration(t, x, v, &mut self.kv);
+        if identity {
+            for i in 0..n {
+                let kx = v[i];
+                xo[i] = x[i] + dt / 6.0 * kx;
+                self.xt[i] = x[i] + 0.5 * dt * kx;
+            }
+        } else {
+            sys.velocity(t, x, v, &mut self.kx);
+            for i in 0..n {
+                xo[i] = x[i] + dt / 6.0 * self.kx[i];
+                self.xt[i] = x[i] + 0.5 * dt * self.kx[i];
+            }
+        }
+        for i in 0..n {
+            vo[i] = v[i] + dt / 6.0 * self.kv[i];
+            self.vt[i] = v[i] + 0.5 * dt * self.kv[i];
+        }
+        // Stages 2 and 3: weight 2/6 each; the next stage point is
+        // y + Δt/2 k2, then y + Δt k3. For the identity velocity k_x = vt is
+        // read before vt is overwritten.
+        for next in [0.5, 1.0] {
+            sys.acceleration(t + 0.5 * dt, &self.xt, &self.vt, &mut self.kv);
+            if identity {
+                for i in 0..n {
+                    let kx = self.vt[i];
+                    xo[i] += dt / 3.0 * kx;
+                    self.xt[i] = x[i] + next * dt * kx;
+                }
+            } else {
+                sys.velocity(t + 0.5 * dt, &self.xt, &self.vt, &mut self.kx);
+                for i in 0..n {
+                    xo[i] += dt / 3.0 * self.kx[i];
+                    self.xt[i] = x[i] + next * dt * self.kx[i];
+                }
+            }
+            for i in 0..n {
+                vo[i] += dt / 3.0 * self.kv[i];
+                self.vt[i] = v[i] + next * dt * self.kv[i];
+            }
+        }
+        // Stage 4.
+        sys.acceleration(t + dt, &self.xt, &self.vt, &mut self.kv);
+        if identity {
+            for i in 0..n {
+                xo[i] += dt / 6.0 * self.vt[i];
+            }
+        } else {
+            sys.velocity(t + dt, &self.xt, &self.vt, &mut self.kx);
+            for i in 0..n {
+                xo[i] += dt / 6.0 * self.kx[i];
+            }
+        }
+        for i in 0..n {
+            vo[i] += dt / 6.0 * self.kv[i];
+        }
+        StepInfo {
+            evals: 4,
+            substeps: 1,
+            linear_iters: 0,
+        }
+    }
+
+    /// v' = v + Δt a(x, v); x' = x + Δt vel(x, v').
+    fn symplectic_euler<D: Dynamics + ?Sized>(
+        &mut self,
+        sys: &mut D,
+        t: f64,
+        dt: f64,
+        x: &[f64],
+        v: &[f64],
+        xo: &mut [f64],
+        vo: &mut [f64],
+    ) -> StepInfo {
+        sys.acceleration(t, x, v, &mut self.kv);
+        for i in 0..self.n {
+            vo[i] = v[i] + dt * self.kv[i];
+        }
+        if sys.velocity_is_v() {
+            for i in 0..self.n {
+                xo[i] = x[i] + dt * vo[i];
+            }
+        } else {
+            sys.velocity(t, x, vo, &mut self.kx);
+            for i in 0..self.n {
+                xo[i] = x[i] + dt * self.kx[i];
+            }
+        }
+        StepInfo {
+            evals: 1,
+            substeps: 1,
+            linear_iters: 0,
+        }
+    }
+
+    /// Velocity Verlet (kick–drift–kick). Returns the force evaluations made.
+    fn verlet<D: Dynamics + ?Sized>(
+        &mut self,
+        sys: &mut D,
+        t: f64,
+        dt: f64,
+        x: &[f64],
+        v: &[f64],
+        xo: &mut [f64],
+        vo: &mut [f64],
+    ) -> u32 {
+        let n = self.n;
+        let reuse = self.verlet_cache_valid && sys.acceleration_depends_on_x_only();
+        let mut evals = 0;
+        let mut cache = self.verlet_cache.take().unwrap_or_else(|| vec![0.0; n]);
+        if !reuse {
+            sys.acceleration(t, x, v, &mut cache);
+            evals += 1;
+        }
+        for i in 0..n {
+            self.vt[i] = v[i] + 0.5 * dt * cache[i];
+        }
+        if sys.velocity_is_v() {
+            for i in 0..n {
+                xo[i] = x[i] + dt * self.vt[i];
+            }
+        } else {
+            sys.velocity(t + 0.5 * dt, x, &self.vt, &mut self.kx);
+            for i in 0..n {
+                xo[i] = x[i] + dt * self.kx[i];
+            }
+        }
+        sys.acceleration(t + dt, xo, &self.vt, &mut cache);
+        evals += 1;
+        for i in 0..n {
+            vo[i] = self.vt[i] + 0.5 * dt * cache[i];
+        }
+        self.verlet_cache = Some(cache);
+        self.verlet_cache_valid = true;
+        evals
+    }
+
+    /// Yoshida (1990) 4th-order composition: Verlet steps of w1 Δt, w0 Δt, w1 Δt.
+    fn yoshida4<D: Dynamics + ?Sized>(
+        &mut self,
+        sys: &mut D,
+        t: f64,
+        dt: f64,
+        x: &[f64],
+        v: &[f64],
+        xo: &mut [f64],
+        vo: &mut [f64],
+    ) -> StepInfo {
+        let cbrt2 = 2f64.cbrt();
+        let w1 = 1.0 / (2.0 - cbrt2);
+        let w0 = -cbrt2 / (2.0 - cbrt2);
+        let mut evals = 0;
+        let mut xa = std::mem::take(&mut self.ax);
+        let mut va = std::mem::take(&mut self.av);
+        evals += self.verlet(sys, t, w1 * dt, x, v, &mut xa, &mut va);
+        evals += self.verlet(sys, t + w1 * dt, w0 * dt, &xa, &va, xo, vo);
+        xa.copy_from_slice(xo);
+        va.copy_from_slice(vo);
+        evals += self.verlet(sys, t + (w1 + w0) * dt, w1 * dt, &xa, &va, xo, vo);
+        self.ax = xa;
+        self.av = va;
+        StepInfo {
+            evals,
+            substeps: 3,
+            linear_iters: 0,
+        }
+    }
+
+    /// Dormand–Prince 5(4) with step-size control inside [t, t + Δt].
+    fn rk45<D: Dynamics + ?Sized>(
+        &mut self,
+        sys: &mut D,
+        t: f64,
+        dt: f64,
+        x: &[f64],
+        v: &[f64],
+        xo: &mut [f64],
+        vo: &mut [f64],
+    ) -> StepInfo {
+        const C: [f64; 7] = [0.0, 1.0 / 5.0, 3.0 / 10.0, 4.0 / 5.0, 8.0 / 9.0, 1.0, 1.0];
+        const A: [[f64; 6]; 7] = [
+            [0.0; 6],
+            [1.0 / 5.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            [3.0 / 40.0, 9.0 / 40.0, 0.0, 0.0, 0.0, 0.0],
+            [44.0 / 45.0, -56.0 / 15.0, 32.0 / 9.0, 0.0, 0.0, 0.0],
+            [
+                19372.0 / 6561.0,
+                -25360.0 / 2187.0,
+                64448.0 / 6561.0,
+                -212.0 / 729.0,
+                0.0,
+                0.0,
+            ],
+            [
+                9017.0 / 3168.0,
+                -355.0 / 33.0,
+                46732.0 / 5247.0,
+                49.0 / 176.0,
+                -5103.0 / 18656.0,
+                0.0,
+            ],
+            [
+                35.0 / 384.0,
+                0.0,
+                500.0 / 1113.0,
+                125.0 / 192.0,
+                -2187.0 / 6784.0,
+                11.0 / 84.0,
+            ],
+        ];
+        // 5th-order weights are A[6]; E = b5 − b4 (error weights).
+        const E: [f64; 7] = [
+            71.0 / 57600.0,
+            0.0,
+            -71.0 / 16695.0,
+            71.0 / 1920.0,
+            -17253.0 / 339200.0,
+            22.0 / 525.0,
+            -1.0 / 40.0,
+        ];
+        let n = self.n;
+        let m = 2 * n;
+        if self.dp.len() != 9 {
+            // 7 stage slopes, the trial state and the current state (each 2n).
+            self.dp = (0..9).map(|_| vec![0.0; m]).collect();
+        }
+        let tol = self.options.rk45_tolerance;
+        // Current state lives in dp[8] = [x | v].
+        self.dp[8][..n].copy_from_slice(x);
+        self.dp[8][n..].copy_from_slice(v);
+        let (mut tc, t_end) = (t, t + dt);
+        let mut h = if self.rk45_h > 0.0 {
+            self.rk45_h.min(dt)
+        } else {
+            dt
+        };
+        let mut evals = 0;
+        let mut substeps = 0;
+        let eval = |sys: &mut D, tt: f64, y: &[f64], k: &mut [f64]| {
+            let (yx, yv) = y.split_at(n);
+            let (kx, kv) = k.split_at_mut(n);
+            Self::vel(sys, tt, yx, yv, kx);
+            sys.acceleration(tt, yx, yv, kv);
+        };
+        {
+            let (head, tail) = self.dp.split_at_mut(8);
+            eval(sys, tc, &tail[0], &mut head[0]);
+        }
+        evals += 1;
+        let mut rejects = 0;
+        while tc < t_end && substeps < 100_000 {
+            if tc + h > t_end || (t_end - (tc + h)) < 1e-12 * dt {
+                h = t_end - tc;
+            }
+            // Stages 2..7.
+            for s in 1..7 {
+                let (head, tail) = self.dp.split_at_mut(7);
+                let (trial, cur) = tail.split_at_mut(1);
+                let trial = &mut trial[0];
+                let cur = &cur[0];
+                for i in 0..m {
+                    let mut acc = cur[i];
+                    for (r, a) in A[s].iter().enumerate().take(s) {
+                        if *a != 0.0 {
+                            acc += h * a * head[r][i];
+                        }
+                    }
+                    trial[i] = acc;
+                }
+                eval(sys, tc + C[s] * h, trial, &mut head[s]);
+                evals += 1;
+            }
+            // trial (dp[7]) now holds the 5th-order solution (A[6] row = b5);
+            // head[6] = f(trial) (FSAL).
+            let mut err: f64 = 0.0;
+            for i in 0..m {
+                let mut e = 0.0;
+                for s in 0..7 {
+                    e += E[s] * self.dp[s][i];
+                }
+                let sc = tol * (1.0 + self.dp[8][i].abs().max(self.dp[7][i].abs()));
+                err = err.max((h * e).abs() / sc);
+            }
+            if !err.is_finite() {
+                err = 1e10;
+            }
+            if err <= 1.0 {
+                tc += h;
+                substeps += 1;
+                let (head, tail) = self.dp.split_at_mut(8);
+                tail[0].copy_from_slice(&head[7]);
+                let (k0, rest) = head.split_at_mut(1);
+                k0[0].copy_from_slice(&rest[5]);
+                let grow = if err == 0.0 {
+                    5.0
+                } else {
+                    (0.9 * err.powf(-0.2)).clamp(0.2, 5.0)
+                };
+                h *= grow;
+                rejects = 0;
+            } else {
+                h *= (0.9 * err.powf(-0.2)).clamp(0.1, 0.9);
+                rejects += 1;
+                if rejects > 50 || h < 1e-14 * dt.abs().max(1e-300) {
+                    // Give up: a non-finite result tells the guard.
+                    xo.fill(f64::NAN);
+                    vo.fill(f64::NAN);
+                    return StepInfo {
+                        evals,
+                        substeps,
+                        linear_iters: 0,
+                    };
+                }
+            }
+        }
+        self.rk45_h = h;
+        xo.copy_from_slice(&self.dp[8][..n]);
+        vo.copy_from_slice(&self.dp[8][n..]);
+        StepInfo {
+            evals,
+            substeps,
+            linear_iters: 0,
+        }
+    }
+
+    /// Linearly implicit backward Euler (Baraff & Witkin 1998):
+    /// (I − Δt ∂a/∂v − Δt² ∂a/∂x) Δv = Δt (a₀ + Δt ∂a/∂x v), v' = v + Δv,
+    /// x' = x + Δt vel(x, v'). The Jacobian products are directional finite
+    /// differences of `acceleration`, so the solver needs nothing but the
+    /// right-hand side; the system is solved by conjugate gradients.
+    fn implicit_euler<D: Dynamics + ?Sized>(
+        &mut self,
+        sys: &mut D,
+        t: f64,
+        dt: f64,
+        x: &[f64],
+        v: &[f64],
+        xo: &mut [f64],
+        vo: &mut [f64],
+    ) -> StepInfo {
+        let n = self.n;
+        let t1 = t + dt;
+        let mut evals = 0u32;
+        // a0 = a(x, v)
+        sys.acceleration(t1, x, v, &mut self.kv);
+        evals += 1;
+        let norm = |a: &[f64]| a.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let xscale = 1.0 + norm(x) / (n.max(1) as f64).sqrt();
+        // Directional derivative of a along (dx, dv) = (Δt² p, Δt p): J p.
+        // Writes (a(x + ε dx, v + ε dv) − a0) / ε into `out`.
+        let [r, p, ap, z, _] = &mut self.cg;
+        let (xt, vt, a0, tmp) = (&mut self.xt, &mut self.vt, &self.kv, &mut self.av);
+        let mut jvp = |sys: &mut D, dirx: f64, dirv: f64, dir: &[f64], out: &mut [f64]| {
+            let dn = norm(dir);
+            if dn == 0.0 {
+                out.fill(0.0);
+                return;
+            }
+            let eps = 1e-7 * xscale / (dn * dirx.abs().max(dirv.abs()).max(1e-300));
+            for i in 0..n {
+                xt[i] = x[i] + eps * dirx * dir[i];
+                vt[i] = v[i] + eps * dirv * dir[i];
+            }
+            sys.acceleration(t1, xt, vt, tmp);
+            for i in 0..n {
+                out[i] = (tmp[i] - a0[i]) / eps;
+            }
+        };
+        // rhs b = Δt a0 + Δt² ∂a/∂x v  (stored in r; Δv starts at 0, so r = b).
+        jvp(sys, dt * dt, 0.0, v, z);
+        evals += 1;
+        for i in 0..n {
+            r[i] = dt * a0[i] + z[i];
+        }
+        let dvel = &mut self.ax;
+        dvel.fill(0.0);
+        p.copy_from_slice(r);
+        let b_norm = norm(r);
+        let mut rr = r.iter().map(|v| v * v).sum::<f64>();
+        let mut iters = 0;
+        if b_norm > 0.0 {
+            while iters < self.options.cg_max_iters {
+                // ap = (I − J) p
+                jvp(sys, dt * dt, dt, p, z);
+                evals += 1;
+                for i in 0..n {
+                    ap[i] = p[i] - z[i];
+                }
+                let pap: f64 = p.iter().zip(ap.iter()).map(|(a, b)| a * b).sum();
+                if pap <= 0.0 || !pap.is_finite() {
+                    break;
+                }
+                let alpha = rr / pap;
+                for i in 0..n {
+                    dvel[i] += alpha * p[i];
+                    r[i] -= alpha * ap[i];
+                }
+                iters += 1;
+                let rr_new = r.iter().map(|v| v * v).sum::<f64>();
+                if rr_new.sqrt() <= self.options.cg_tolerance * b_norm {
+                    break;
+                }
+                let beta = rr_new / rr;
+                rr = rr_new;
+                for i in 0..n {
+                    p[i] = r[i] + beta * p[i];
+                }
+            }
+        }
+        for i in 0..n {
+            vo[i] = v[i] + dvel[i];
+        }
+        if sys.velocity_is_v() {
+            for i in 0..n {
+                xo[i] = x[i] + dt * vo[i];
+            }
+        } else {
+            sys.velocity(t1, x, vo, &mut self.kx);
+            for i in 0..n {
+                xo[i] = x[i] + dt * self.kx[i];
+            }
+        }
+        StepInfo {
+            evals,
+            substeps: 1,
+            linear_iters: iters,
+        }
+    }
+}
+
+/// The scalar test problem y' = iωy of SPEC §6, written as the real system
+/// x' = v, v' = −ω² x (the same linear map per step, so the same growth factor).
+#[derive(Debug, Clone, Copy)]
+pub struct Oscillator {
+    pub omega: f64,
+}
+
+impl Dynamics for Oscillator {
+    fn len(&self) -> usize {
+        1
+    }
+    fn velocity(&mut self, _t: f64, _x: &[f64], v: &[f64], dx: &mut [f64]) {
+        dx[0] = v[0];
+    }
+    fn acceleration(&mut self, _t: f64, x: &[f64], _v: &[f64], dv: &mut [f64]) {
+        dv[0] = -self.omega * self.omega * x[0];
+    }
+    fn velocity_is_v(&self) -> bool {
+        true
+    }
+    fn acceleration_depends_on_x_only(&self) -> bool {
+        true
+    }
+}
+
+impl Oscillator {
+    pub fn energy(&self, x: f64, v: f64) -> f64 {
+        0.5 * (v * v + self.omega * self.omega * x * x)
+    }
+}
+
+/// Runs the scalar oscillator for `steps` steps at ωΔt = `omega_dt` from
+/// y = 1 and returns the relative energy change (E(T) − E0) / E0.
+pub fn oscillator_energy_change(scheme: Scheme, omega_dt: f64, steps: u64) -> f64 {
+    let mut osc = Oscillator { omega: 1.0 };
+    let mut integ = Integrator::new(1);
+    let dt = omega_dt / osc.omega;
+    let (mut x, mut v) = ([1.0], [0.0]);
+    let (mut xn, mut vn) = ([0.0], [0.0]);
+    let e0 = osc.energy(x[0], v[0]);
+    let mut t = 0.0;
+    for _ in 0..steps {
+        integ.step(scheme, &mut osc, t, dt, &x, &v, &mut xn, &mut vn);
+        x = xn;
+        v = vn;
+        t += dt;
+        if !(x[0].is_finite() && v[0].is_finite()) {
+            return f64::INFINITY;
+        }
+    }
+    (osc.energy(x[0], v[0]) - e0) / e0
+}
+
+/// The analytic per-step energy growth factor χ² of SPEC §6 at ωΔt = h
+/// (the schemes the paper analyses, plus the symplectic ones whose modified
+/// energy makes the long-run change bounded rather than geometric).
+pub fn analytic_growth_factor(scheme: Scheme, h: f64) -> Option<f64> {
+    match scheme {
+        Scheme::Euler => Some(1.0 + h * h),
+        Scheme::Heun => Some(1.0 + h.powi(4) / 4.0),
+        Scheme::Rk4 => Some(1.0 - h.powi(6) / 72.0 + h.powi(8) / 576.0),
+        _ => None,
+    }
+}

@@ -1,0 +1,1146 @@
+//! Scene files (`scenes/*.json`, contract in DESIGN.md): the raw serde schema
+//! `SceneFile`, validation into a typed `Scene` (SI units, resolved vertex
+//! sets, clear errors naming file, field and reason), and building the
+//! `World` + `Stepper` with only the stages the scene uses.
+//!
+//! JSON shapes live here and in `server`; nothing in the numerical core
+//! derives `Deserialize` or `Serialize`.
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use crate::analysis;
+use crate::collide::{self, CollisionSpec};
+use crate::drive::{Drive, Motion, Prescribed, VelocityField};
+use crate::integrate::Scheme;
+use crate::mesh::{self, Mesh, Plane};
+use crate::model::{SpringModel, Springs};
+use crate::sim::{self, Params, Stepper, World};
+
+/// A scene error: which file, which field (a JSON path), and why.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{file}: {field}: {reason}")]
+pub struct SceneError {
+    pub file: String,
+    pub field: String,
+    pub reason: String,
+}
+
+// ---------------------------------------------------------------- raw schema
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SceneFile {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    pub mesh: MeshFile,
+    #[serde(default)]
+    pub material: MaterialFile,
+    #[serde(default)]
+    pub pin: Option<PinFile>,
+    #[serde(default)]
+    pub initial: Option<InitialFile>,
+    #[serde(default)]
+    pub drive: Option<DriveFile>,
+    #[serde(default)]
+    pub integrator: Option<IntegratorFile>,
+    #[serde(default)]
+    pub collision: Option<collide::CollisionFile>,
+    /// Fluid coupling (parachute scenes); not supported by this build yet:
+    /// a non-null value is refused with a clear error.
+    #[serde(default)]
+    pub fluid: Option<serde_json::Value>,
+    #[serde(default)]
+    pub probes: Vec<ProbeFile>,
+    #[serde(default)]
+    pub duration: Option<f64>,
+    #[serde(default)]
+    pub output: Option<OutputFile>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum MeshFile {
+    Grid {
+        size: [f64; 2],
+        cells: [usize; 2],
+        #[serde(default)]
+        plane: Option<String>,
+    },
+    Disk {
+        radius: f64,
+        rings: usize,
+    },
+    Cross {
+        #[serde(default = "default_span")]
+        span: f64,
+        #[serde(default)]
+        arm_width: Option<f64>,
+        cells: usize,
+    },
+    Chain {
+        start: [f64; 3],
+        end: [f64; 3],
+        segments: usize,
+    },
+    Obj {
+        path: String,
+    },
+}
+
+fn default_span() -> f64 {
+    1.27
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MaterialFile {
+    #[serde(default = "default_model")]
+    pub model: String,
+    pub k: f64,
+    pub m: f64,
+    #[serde(default)]
+    pub kappa: f64,
+    #[serde(default = "one")]
+    pub rest_scale: f64,
+}
+
+impl Default for MaterialFile {
+    fn default() -> Self {
+        Self {
+            model: default_model(),
+            k: 1000.0,
+            m: 0.625,
+            kappa: 0.0,
+            rest_scale: 1.0,
+        }
+    }
+}
+
+fn default_model() -> String {
+    "fabric".into()
+}
+fn one() -> f64 {
+    1.0
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PinFile {
+    #[serde(default)]
+    pub boundary: bool,
+    #[serde(default)]
+    pub edge: Option<EdgeList>,
+    #[serde(default)]
+    pub vertices: Vec<i64>,
+    #[serde(default)]
+    pub corners: bool,
+}
+
+/// One edge name or a list of them.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(untagged)]
+pub enum EdgeList {
+    One(String),
+    Many(Vec<String>),
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InitialFile {
+    #[serde(default)]
+    pub relax: Option<RelaxFile>,
+    #[serde(default)]
+    pub perturb: Option<PerturbFile>,
+    #[serde(default)]
+    pub velocity: Option<[f64; 3]>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(untagged)]
+pub enum RelaxFile {
+    Flag(bool),
+    Options {
+        #[serde(default)]
+        tolerance: Option<f64>,
+        #[serde(default)]
+        max_iters: Option<usize>,
+    },
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum PerturbFile {
+    /// z += A sin(π (x − x_min)/L_x) sin(π (y − y_min)/L_y) over the bounding box.
+    SineBump { amplitude: f64 },
+    /// z += A cos(π r / (2 R)) about the bounding box centre (disks).
+    RadialBump { amplitude: f64 },
+    /// Uniform random displacement in [−A, A]³ per moving vertex.
+    Random {
+        amplitude: f64,
+        #[serde(default)]
+        seed: u64,
+    },
+    /// Homogeneous scaling of the positions about the centroid by `factor`
+    /// (1.5 = 50 % strain on every spring).
+    Scale { factor: f64 },
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DriveFile {
+    #[serde(default)]
+    pub gravity: Option<[f64; 3]>,
+    #[serde(default)]
+    pub velocity_field: Option<FieldFile>,
+    #[serde(default)]
+    pub edge_force: Vec<EdgeForceFile>,
+    #[serde(default)]
+    pub point_force: Vec<PointForceFile>,
+    #[serde(default)]
+    pub prescribed: Vec<PrescribedFile>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum FieldFile {
+    Uniform {
+        velocity: [f64; 3],
+    },
+    Parabolic {
+        v0: f64,
+        #[serde(default)]
+        center: Option<[f64; 3]>,
+        #[serde(default)]
+        direction: Option<[f64; 3]>,
+        /// `"edges_faster"` (v0 r², the paper's caption) or `"center_faster"`
+        /// (v0 (R² − r²), the paper's text).
+        #[serde(default = "default_form")]
+        form: String,
+        #[serde(default)]
+        radius: Option<f64>,
+        #[serde(default)]
+        until: Option<f64>,
+    },
+}
+
+fn default_form() -> String {
+    "edges_faster".into()
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EdgeForceFile {
+    pub edge: String,
+    /// Total force on the edge, N, shared equally among its vertices.
+    pub force: [f64; 3],
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PointForceFile {
+    pub vertex: VertexRef,
+    pub force: [f64; 3],
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PrescribedFile {
+    #[serde(default)]
+    pub edge: Option<String>,
+    #[serde(default)]
+    pub vertices: Vec<i64>,
+    #[serde(default)]
+    pub velocity: Option<[f64; 3]>,
+    #[serde(default)]
+    pub amplitude: Option<[f64; 3]>,
+    #[serde(default)]
+    pub frequency: Option<f64>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IntegratorFile {
+    #[serde(default = "default_scheme")]
+    pub scheme: String,
+    #[serde(default)]
+    pub dt: Option<DtFile>,
+    #[serde(default)]
+    pub omega_dt: Option<f64>,
+    #[serde(default)]
+    pub tolerance: Option<f64>,
+}
+
+fn default_scheme() -> String {
+    "rk4".into()
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(untagged)]
+pub enum DtFile {
+    Seconds(f64),
+    Auto(String),
+}
+
+/// A vertex by index, or `"nearest"` to a point (`at`).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(untagged)]
+pub enum VertexRef {
+    Index(i64),
+    Nearest(String),
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProbeFile {
+    pub vertex: VertexRef,
+    #[serde(default)]
+    pub at: Option<[f64; 3]>,
+    #[serde(default)]
+    pub name: Option<String>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutputFile {
+    #[serde(default = "default_fps")]
+    pub fps: f64,
+}
+
+fn default_fps() -> f64 {
+    60.0
+}
+
+// ---------------------------------------------------------------- typed scene
+
+/// How Δt was chosen.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum DtChoice {
+    Seconds(f64),
+    /// Δt = omega_dt / ω_max.
+    Auto {
+        omega_dt: f64,
+    },
+    /// Scheme `"auto"`: cheapest scheme and Δt for a tolerance.
+    Tolerance {
+        tolerance: f64,
+    },
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum Relax {
+    Off,
+    On {
+        tolerance: Option<f64>,
+        max_iters: usize,
+    },
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum Perturb {
+    SineBump { amplitude: f64 },
+    RadialBump { amplitude: f64 },
+    Random { amplitude: f64, seed: u64 },
+    Scale { factor: f64 },
+}
+
+/// A probe vertex whose trajectory is recorded.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Probe {
+    pub name: String,
+    pub vertex: u32,
+}
+
+/// A validated scene: every value checked, every vertex set resolved.
+#[derive(Debug, Clone)]
+pub struct Scene {
+    pub name: String,
+    pub description: String,
+    /// The file it came from, if any.
+    pub source: Option<PathBuf>,
+    /// The mesh as built or loaded (rest configuration).
+    pub mesh: Mesh,
+    pub model: SpringModel,
+    pub k: f64,
+    pub m: f64,
+    pub kappa: f64,
+    pub rest_scale: f64,
+    pub drive: Drive,
+    pub relax: Relax,
+    pub perturb: Option<Perturb>,
+    pub scheme: Scheme,
+    pub dt: DtChoice,
+    pub collision: Option<CollisionSpec>,
+    pub probes: Vec<Probe>,
+    /// Simulated duration of a headless run, s.
+    pub duration: f64,
+    /// Output (frame) rate, frames per simulated second.
+    pub fps: f64,
+}
+
+struct Ctx<'a> {
+    file: &'a str,
+}
+
+impl Ctx<'_> {
+    fn err(&self, field: impl Into<String>, reason: impl Into<String>) -> SceneError {
+        SceneError {
+            file: self.file.to_string(),
+            field: field.into(),
+            reason: reason.into(),
+        }
+    }
+
+    fn positive(&self, field: &str, v: f64) -> Result<f64, SceneError> {
+        if v.is_finite() && v > 0.0 {
+            Ok(v)
+        } else {
+            Err(self.err(field, format!("must be a finite number > 0 (got {v})")))
+        }
+    }
+
+    fn non_negative(&self, field: &str, v: f64) -> Result<f64, SceneError> {
+        if v.is_finite() && v >= 0.0 {
+            Ok(v)
+        } else {
+            Err(self.err(field, format!("must be a finite number >= 0 (got {v})")))
+        }
+    }
+
+    fn finite3(&self, field: &str, v: [f64; 3]) -> Result<[f64; 3], SceneError> {
+        if v.iter().all(|c| c.is_finite()) {
+            Ok(v)
+        } else {
+            Err(self.err(field, "every component must be finite"))
+        }
+    }
+}
+
+/// Reads and validates a scene file.
+pub fn load(path: &Path) -> Result<Scene, SceneError> {
+    let file = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| SceneError {
+        file: file.clone(),
+        field: "(file)".into(),
+        reason: format!("cannot read: {e}"),
+    })?;
+    let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
+    let mut scene = parse_str(&text, &file, &base)?;
+    scene.source = Some(path.to_path_buf());
+    Ok(scene)
+}
+
+/// Parses and validates scene JSON; `file` names it in errors and `base` is
+/// the folder OBJ paths are relative to.
+pub fn parse_str(text: &str, file: &str, base: &Path) -> Result<Scene, SceneError> {
+    let de = &mut serde_json::Deserializer::from_str(text);
+    let raw: SceneFile = serde_path_to_error::deserialize(de).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        SceneError {
+            file: file.to_string(),
+            field: if path == "." || path.is_empty() {
+                "(root)".into()
+            } else {
+                path
+            },
+            reason: clean_serde_message(&inner.to_string()),
+        }
+    })?;
+    validate(raw, file, base)
+}
+
+/// Parses from a JSON value (inline scenes over REST).
+pub fn from_value(value: serde_json::Value, file: &str, base: &Path) -> Result<Scene, SceneError> {
+    let raw: SceneFile = serde_path_to_error::deserialize(value).map_err(|e| {
+        let path = e.path().to_string();
+        SceneError {
+            file: file.to_string(),
+            field: if path == "." { "(root)".into() } else { path },
+            reason: clean_serde_message(&e.into_inner().to_string()),
+        }
+    })?;
+    validate(raw, file, base)
+}
+
+fn clean_serde_message(s: &str) -> String {
+    // serde_json appends " at line L column C"; keep it, it helps in files.
+    s.to_string()
+}
+
+fn parse_plane(ctx: &Ctx, p: &Option<String>) -> Result<Plane, SceneError> {
+    match p.as_deref() {
+        None | Some("xy") => Ok(Plane::Xy),
+        Some("xz") => Ok(Plane::Xz),
+        Some(o) => Err(ctx.err("mesh.plane", format!("unknown plane '{o}' (expected xy or xz)"))),
+    }
+}
+
+fn build_mesh(ctx: &Ctx, m: &MeshFile, base: &Path) -> Result<(Mesh, Plane), SceneError> {
+    let map = |e: mesh::MeshError| {
+        let field = if e.field.starts_with("mesh") {
+            e.field.clone()
+        } else {
+            format!("mesh: {}", e.field)
+        };
+        ctx.err(field, e.reason)
+    };
+    const MAX_VERTS: usize = 4_000_000;
+    let (mesh, plane) = match m {
+        MeshFile::Grid { size, cells, plane } => {
+            if (cells[0] + 1).saturating_mul(cells[1] + 1) > MAX_VERTS {
+                return Err(ctx.err("mesh.cells", format!("more than {MAX_VERTS} vertices")));
+            }
+            let plane = parse_plane(ctx, plane)?;
+            (
+                mesh::grid(size[0], size[1], cells[0], cells[1], plane).map_err(map)?,
+                plane,
+            )
+        }
+        MeshFile::Disk { radius, rings } => {
+            if *rings > 1000 {
+                return Err(ctx.err("mesh.rings", "at most 1000 rings"));
+            }
+            (mesh::disk(*radius, *rings).map_err(map)?, Plane::Xy)
+        }
+        MeshFile::Cross {
+            span,
+            arm_width,
+            cells,
+        } => {
+            if *cells > 2000 {
+                return Err(ctx.err("mesh.cells", "at most 2000 cells per span"));
+            }
+            let w = arm_width.unwrap_or(span / 3.0);
+            (mesh::cross(*span, w, *cells).map_err(map)?, Plane::Xy)
+        }
+        MeshFile::Chain { start, end, segments } => {
+            if *segments > MAX_VERTS {
+                return Err(ctx.err("mesh.segments", format!("at most {MAX_VERTS}")));
+            }
+            ctx.finite3("mesh.start", *start)?;
+            ctx.finite3("mesh.end", *end)?;
+            (mesh::chain(*start, *end, *segments).map_err(map)?, Plane::Xy)
+        }
+        MeshFile::Obj { path } => {
+            let p = Path::new(path);
+            if p.is_absolute()
+                || p.components()
+                    .any(|c| matches!(c, std::path::Component::ParentDir))
+            {
+                return Err(ctx.err(
+                    "mesh.path",
+                    "must be a relative path inside the scene's folder (no '..', not absolute)",
+                ));
+            }
+            let full = base.join(p);
+            let text = std::fs::read_to_string(&full)
+                .map_err(|e| ctx.err("mesh.path", format!("cannot read '{}': {e}", full.display())))?;
+            let mesh = mesh::parse_obj(&text).map_err(|e| {
+                ctx.err(
+                    "mesh.path",
+                    format!("{}: {}: {}", full.display(), e.field, e.reason),
+                )
+            })?;
+            (mesh, Plane::Xy)
+        }
+    };
+    mesh.validate().map_err(map)?;
+    if mesh.n_verts() < 3 && !matches!(m, MeshFile::Chain { .. }) {
+        return Err(ctx.err("mesh", "too small: needs at least 3 vertices"));
+    }
+    Ok((mesh, plane))
+}
+
+/// Vertices along a named edge of the bounding box (within 1e-9 of it),
+/// in the sheet's own axes: for an `xz` sheet "top"/"bottom" are z max/min.
+fn edge_vertices(
+    ctx: &Ctx,
+    field: &str,
+    mesh: &Mesh,
+    plane: Plane,
+    name: &str,
+) -> Result<Vec<u32>, SceneError> {
+    let (lo, hi) = mesh.bounds();
+    let vert_axis = match plane {
+        Plane::Xy => 1,
+        Plane::Xz => 2,
+    };
+    let (axis, target) = match name {
+        "top" => (vert_axis, hi[vert_axis]),
+        "bottom" => (vert_axis, lo[vert_axis]),
+        "left" => (0, lo[0]),
+        "right" => (0, hi[0]),
+        o => {
+            return Err(ctx.err(
+                field,
+                format!("unknown edge '{o}' (expected top, bottom, left or right)"),
+            ));
+        }
+    };
+    let span = (hi[axis] - lo[axis]).abs().max(1e-300);
+    let tol = 1e-9 * span.max(1.0);
+    let v: Vec<u32> = (0..mesh.n_verts() as u32)
+        .filter(|&i| (mesh.positions[3 * i as usize + axis] - target).abs() <= tol)
+        .collect();
+    if v.is_empty() {
+        return Err(ctx.err(field, format!("edge '{name}' names no vertex")));
+    }
+    Ok(v)
+}
+
+fn vertex_index(ctx: &Ctx, field: &str, mesh: &Mesh, i: i64) -> Result<u32, SceneError> {
+    if i < 0 || i as usize >= mesh.n_verts() {
+        return Err(ctx.err(
+            field,
+            format!("vertex {i} does not exist (mesh has {} vertices)", mesh.n_verts()),
+        ));
+    }
+    Ok(i as u32)
+}
+
+fn nearest_vertex(mesh: &Mesh, p: [f64; 3]) -> u32 {
+    let mut best = (f64::INFINITY, 0u32);
+    for i in 0..mesh.n_verts() {
+        let q = mesh.pos(i);
+        let d = (q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2);
+        if d < best.0 {
+            best = (d, i as u32);
+        }
+    }
+    best.1
+}
+
+fn resolve_vertex(
+    ctx: &Ctx,
+    field: &str,
+    mesh: &Mesh,
+    v: &VertexRef,
+    at: Option<[f64; 3]>,
+) -> Result<u32, SceneError> {
+    match v {
+        VertexRef::Index(i) => vertex_index(ctx, field, mesh, *i),
+        VertexRef::Nearest(s) if s == "nearest" => {
+            let Some(at) = at else {
+                return Err(ctx.err(field, "\"nearest\" needs an 'at' point [x, y, z]"));
+            };
+            ctx.finite3(field, at)?;
+            Ok(nearest_vertex(mesh, at))
+        }
+        VertexRef::Nearest(s) => Err(ctx.err(
+            field,
+            format!("expected a vertex index or \"nearest\", got \"{s}\""),
+        )),
+    }
+}
+
+fn validate(raw: SceneFile, file: &str, base: &Path) -> Result<Scene, SceneError> {
+    let ctx = Ctx { file };
+    if raw.name.trim().is_empty() {
+        return Err(ctx.err("name", "must not be empty"));
+    }
+    let (mesh, plane) = build_mesh(&ctx, &raw.mesh, base)?;
+    let mat = &raw.material;
+    let model = SpringModel::from_name(&mat.model).ok_or_else(|| {
+        ctx.err(
+            "material.model",
+            format!(
+                "unknown model '{}' (expected linear, fabric, bending or choi-ko)",
+                mat.model
+            ),
+        )
+    })?;
+    let k = ctx.positive("material.k", mat.k)?;
+    let m = ctx.positive("material.m", mat.m)?;
+    let kappa = ctx.non_negative("material.kappa", mat.kappa)?;
+    let rest_scale = ctx.positive("material.rest_scale", mat.rest_scale)?;
+
+    // Pins.
+    let mut pinned: Vec<u32> = Vec::new();
+    if let Some(pin) = &raw.pin {
+        if pin.boundary {
+            let b = mesh.boundary_vertices();
+            if b.is_empty() {
+                return Err(ctx.err("pin.boundary", "the mesh has no boundary vertices"));
+            }
+            pinned.extend(b);
+        }
+        if let Some(edges) = &pin.edge {
+            let names: Vec<String> = match edges {
+                EdgeList::One(s) => vec![s.clone()],
+                EdgeList::Many(v) => v.clone(),
+            };
+            for n in names {
+                pinned.extend(edge_vertices(&ctx, "pin.edge", &mesh, plane, &n)?);
+            }
+        }
+        for (i, &v) in pin.vertices.iter().enumerate() {
+            pinned.push(vertex_index(&ctx, &format!("pin.vertices[{i}]"), &mesh, v)?);
+        }
+        if pin.corners {
+            let (lo, hi) = mesh.bounds();
+            let (a0, a1) = match plane {
+                Plane::Xy => (0, 1),
+                Plane::Xz => (0, 2),
+            };
+            for cx in [lo[a0], hi[a0]] {
+                for cy in [lo[a1], hi[a1]] {
+                    let mut p = [0.0; 3];
+                    p[a0] = cx;
+                    p[a1] = cy;
+                    pinned.push(nearest_vertex(&mesh, p));
+                }
+            }
+        }
+    }
+    pinned.sort_unstable();
+    pinned.dedup();
+
+    // Drive.
+    let mut drive = Drive {
+        pinned: pinned.clone(),
+        ..Default::default()
+    };
+    if let Some(d) = &raw.drive {
+        if let Some(g) = d.gravity {
+            let g = ctx.finite3("drive.gravity", g)?;
+            if g != [0.0; 3] {
+                drive.gravity = Some(g);
+            }
+        }
+        if let Some(f) = &d.velocity_field {
+            drive.field = Some(match f {
+                FieldFile::Uniform { velocity } => VelocityField::Uniform {
+                    velocity: ctx.finite3("drive.velocity_field.velocity", *velocity)?,
+                },
+                FieldFile::Parabolic {
+                    v0,
+                    center,
+                    direction,
+                    form,
+                    radius,
+                    until,
+                } => {
+                    if !v0.is_finite() {
+                        return Err(ctx.err("drive.velocity_field.v0", "must be finite"));
+                    }
+                    let (lo, hi) = mesh.bounds();
+                    let c = center.unwrap_or([
+                        (lo[0] + hi[0]) / 2.0,
+                        (lo[1] + hi[1]) / 2.0,
+                        (lo[2] + hi[2]) / 2.0,
+                    ]);
+                    ctx.finite3("drive.velocity_field.center", c)?;
+                    let d = direction.unwrap_or([0.0, 0.0, 1.0]);
+                    ctx.finite3("drive.velocity_field.direction", d)?;
+                    let dn = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                    if dn == 0.0 {
+                        return Err(ctx.err("drive.velocity_field.direction", "must not be zero"));
+                    }
+                    let center_faster = match form.as_str() {
+                        "edges_faster" => false,
+                        "center_faster" => true,
+                        o => {
+                            return Err(ctx.err(
+                                "drive.velocity_field.form",
+                                format!("unknown form '{o}' (expected edges_faster or center_faster)"),
+                            ));
+                        }
+                    };
+                    let default_r = ((hi[0] - lo[0]).max(hi[1] - lo[1])) / 2.0 * std::f64::consts::SQRT_2;
+                    let r = match radius {
+                        Some(r) => ctx.positive("drive.velocity_field.radius", *r)?,
+                        None => default_r,
+                    };
+                    let until = match until {
+                        Some(u) => ctx.positive("drive.velocity_field.until", *u)?,
+                        None => f64::INFINITY,
+                    };
+                    VelocityField::Parabolic {
+                        v0: *v0,
+                        center: c,
+                        direction: [d[0] / dn, d[1] / dn, d[2] / dn],
+                        center_faster,
+                        radius: r,
+                        until,
+                    }
+                }
+            });
+        }
+        for (i, ef) in d.edge_force.iter().enumerate() {
+            let field = format!("drive.edge_force[{i}]");
+            let f = ctx.finite3(&format!("{field}.force"), ef.force)?;
+            let verts = edge_vertices(&ctx, &format!("{field}.edge"), &mesh, plane, &ef.edge)?;
+            let share = 1.0 / verts.len() as f64;
+            for v in verts {
+                if !pinned.contains(&v) {
+                    drive.loads.push((v, [f[0] * share, f[1] * share, f[2] * share]));
+                }
+            }
+        }
+        for (i, pf) in d.point_force.iter().enumerate() {
+            let field = format!("drive.point_force[{i}]");
+            let f = ctx.finite3(&format!("{field}.force"), pf.force)?;
+            let v = resolve_vertex(&ctx, &format!("{field}.vertex"), &mesh, &pf.vertex, None)?;
+            drive.loads.push((v, f));
+        }
+        for (i, pr) in d.prescribed.iter().enumerate() {
+            let field = format!("drive.prescribed[{i}]");
+            let mut verts = Vec::new();
+            if let Some(e) = &pr.edge {
+                verts.extend(edge_vertices(&ctx, &format!("{field}.edge"), &mesh, plane, e)?);
+            }
+            for (j, &v) in pr.vertices.iter().enumerate() {
+                verts.push(vertex_index(&ctx, &format!("{field}.vertices[{j}]"), &mesh, v)?);
+            }
+            if verts.is_empty() {
+                return Err(ctx.err(field, "names no vertex (give 'edge' or 'vertices')"));
+            }
+            let motion = match (pr.velocity, pr.amplitude, pr.frequency) {
+                (Some(v), None, None) => Motion::Velocity(ctx.finite3(&format!("{field}.velocity"), v)?),
+                (None, Some(a), Some(f)) => Motion::Oscillate {
+                    amplitude: ctx.finite3(&format!("{field}.amplitude"), a)?,
+                    frequency: ctx.positive(&format!("{field}.frequency"), f)?,
+                },
+                _ => {
+                    return Err(ctx.err(
+                        field,
+                        "give either 'velocity' or both 'amplitude' and 'frequency'",
+                    ));
+                }
+            };
+            verts.sort_unstable();
+            verts.dedup();
+            verts.retain(|v| !pinned.contains(v));
+            drive.prescribed.push(Prescribed { verts, motion });
+        }
+    }
+
+    // Initial state options.
+    let mut relax = Relax::Off;
+    let mut perturb = None;
+    if let Some(init) = &raw.initial {
+        if let Some(r) = &init.relax {
+            relax = match r {
+                RelaxFile::Flag(false) => Relax::Off,
+                RelaxFile::Flag(true) => Relax::On {
+                    tolerance: None,
+                    max_iters: 50_000,
+                },
+                RelaxFile::Options { tolerance, max_iters } => Relax::On {
+                    tolerance: match tolerance {
+                        Some(t) => Some(ctx.positive("initial.relax.tolerance", *t)?),
+                        None => None,
+                    },
+                    max_iters: max_iters.unwrap_or(50_000).min(10_000_000),
+                },
+            };
+        }
+        if let Some(p) = &init.perturb {
+            perturb = Some(match p {
+                PerturbFile::SineBump { amplitude } => Perturb::SineBump {
+                    amplitude: finite(&ctx, "initial.perturb.amplitude", *amplitude)?,
+                },
+                PerturbFile::RadialBump { amplitude } => Perturb::RadialBump {
+                    amplitude: finite(&ctx, "initial.perturb.amplitude", *amplitude)?,
+                },
+                PerturbFile::Random { amplitude, seed } => Perturb::Random {
+                    amplitude: ctx.non_negative("initial.perturb.amplitude", *amplitude)?,
+                    seed: *seed,
+                },
+                PerturbFile::Scale { factor } => Perturb::Scale {
+                    factor: ctx.positive("initial.perturb.factor", *factor)?,
+                },
+            });
+        }
+        if let Some(v) = init.velocity {
+            drive.initial_velocity = Some(ctx.finite3("initial.velocity", v)?);
+        }
+    }
+
+    // Integrator.
+    let (scheme, dt) = match &raw.integrator {
+        None => (
+            Scheme::Rk4,
+            DtChoice::Auto {
+                omega_dt: analysis::default_omega_dt(Scheme::Rk4),
+            },
+        ),
+        Some(i) => {
+            if i.scheme == "auto" {
+                let tol = match i.tolerance {
+                    Some(t) => ctx.positive("integrator.tolerance", t)?,
+                    None => 1e-6,
+                };
+                if i.dt.is_some() {
+                    return Err(ctx.err("integrator.dt", "scheme \"auto\" chooses Δt itself; remove dt"));
+                }
+                (Scheme::Rk4, DtChoice::Tolerance { tolerance: tol })
+            } else {
+                let scheme = Scheme::from_name(&i.scheme).ok_or_else(|| {
+                    ctx.err(
+                        "integrator.scheme",
+                        format!(
+                            "unknown scheme '{}' (expected auto, {})",
+                            i.scheme,
+                            Scheme::names()
+                        ),
+                    )
+                })?;
+                let omega_dt = match i.omega_dt {
+                    Some(h) => ctx.positive("integrator.omega_dt", h)?,
+                    None => analysis::default_omega_dt(scheme),
+                };
+                let dt = match &i.dt {
+                    None => DtChoice::Auto { omega_dt },
+                    Some(DtFile::Auto(s)) if s == "auto" => DtChoice::Auto { omega_dt },
+                    Some(DtFile::Auto(s)) => {
+                        return Err(ctx.err(
+                            "integrator.dt",
+                            format!("expected a number of seconds or \"auto\", got \"{s}\""),
+                        ));
+                    }
+                    Some(DtFile::Seconds(s)) => DtChoice::Seconds(ctx.positive("integrator.dt", *s)?),
+                };
+                if let Some(t) = i.tolerance {
+                    let t = ctx.positive("integrator.tolerance", t)?;
+                    if scheme != Scheme::Rk45 {
+                        return Err(
+                            ctx.err("integrator.tolerance", "only used by scheme \"auto\" or \"rk45\"")
+                        );
+                    }
+                    let _ = t;
+                }
+                (scheme, dt)
+            }
+        }
+    };
+
+    let collision = match &raw.collision {
+        None => None,
+        Some(c) => {
+            Some(collide::validate(c).map_err(|e| ctx.err(format!("collision.{}", e.field), e.reason))?)
+        }
+    };
+    if let Some(f) = &raw.fluid
+        && !f.is_null()
+    {
+        return Err(ctx.err(
+            "fluid",
+            "fluid coupling is not available in this build (parachute scenes are not implemented yet)",
+        ));
+    }
+
+    let mut probes = Vec::new();
+    for (i, p) in raw.probes.iter().enumerate() {
+        let v = resolve_vertex(&ctx, &format!("probes[{i}].vertex"), &mesh, &p.vertex, p.at)?;
+        probes.push(Probe {
+            name: p.name.clone().unwrap_or_else(|| format!("probe{i}")),
+            vertex: v,
+        });
+    }
+    let duration = match raw.duration {
+        Some(d) => ctx.positive("duration", d)?,
+        None => 10.0,
+    };
+    let fps = match &raw.output {
+        Some(o) => {
+            let f = ctx.positive("output.fps", o.fps)?;
+            if f > 10_000.0 {
+                return Err(ctx.err("output.fps", "at most 10000"));
+            }
+            f
+        }
+        None => 60.0,
+    };
+    let n_moving = (0..mesh.n_verts() as u32)
+        .filter(|v| pinned.binary_search(v).is_err())
+        .count();
+    if n_moving == 0 {
+        return Err(ctx.err("pin", "pins every vertex: nothing can move"));
+    }
+
+    Ok(Scene {
+        name: raw.name,
+        description: raw.description,
+        source: None,
+        mesh,
+        model,
+        k,
+        m,
+        kappa,
+        rest_scale,
+        drive,
+        relax,
+        perturb,
+        scheme,
+        dt,
+        collision,
+        probes,
+        duration,
+        fps,
+    })
+}
+
+fn finite(ctx: &Ctx, field: &str, v: f64) -> Result<f64, SceneError> {
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(ctx.err(field, format!("must be finite (got {v})")))
+    }
+}
+
+/// The result of building: the world, its stepper, and what the build
+/// measured (relaxation residual, Δt choice).
+#[derive(Debug)]
+pub struct Built {
+    pub world: World,
+    pub stepper: Stepper,
+    /// Largest residual force after `initial.relax`, N (None when off).
+    pub relax_residual: Option<f64>,
+    /// The collision stage, when the scene has one.
+    pub collider: Option<collide::Collider>,
+}
+
+/// Perturbs positions per SPEC / DESIGN (`sine_bump` etc.).
+pub fn apply_perturb(fixed: &[bool], x: &mut [f64], p: &Perturb) {
+    let (lo, hi) = mesh::bounds_of(x);
+    let n = x.len() / 3;
+    match *p {
+        Perturb::SineBump { amplitude } => {
+            let (lx, ly) = ((hi[0] - lo[0]).max(1e-300), (hi[1] - lo[1]).max(1e-300));
+            for i in 0..n {
+                if fixed[i] {
+                    continue;
+                }
+                let sx = (std::f64::consts::PI * (x[3 * i] - lo[0]) / lx).sin();
+                let sy = (std::f64::consts::PI * (x[3 * i + 1] - lo[1]) / ly).sin();
+                x[3 * i + 2] += amplitude * sx * sy;
+            }
+        }
+        Perturb::RadialBump { amplitude } => {
+            let c = [(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0];
+            let r_max = ((hi[0] - lo[0]).max(hi[1] - lo[1]) / 2.0).max(1e-300);
+            for i in 0..n {
+                if fixed[i] {
+                    continue;
+                }
+                let r = ((x[3 * i] - c[0]).powi(2) + (x[3 * i + 1] - c[1]).powi(2)).sqrt();
+                x[3 * i + 2] += amplitude * (std::f64::consts::FRAC_PI_2 * (r / r_max).min(1.0)).cos();
+            }
+        }
+        Perturb::Random { amplitude, seed } => {
+            let mut s = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407)
+                | 1;
+            for i in 0..n {
+                for c in 0..3 {
+                    s ^= s << 13;
+                    s ^= s >> 7;
+                    s ^= s << 17;
+                    let r = (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0;
+                    if !fixed[i] {
+                        x[3 * i + c] += amplitude * r;
+                    }
+                }
+            }
+        }
+        Perturb::Scale { factor } => {
+            let mut c = [0.0; 3];
+            for i in 0..n {
+                for k in 0..3 {
+                    c[k] += x[3 * i + k] / n as f64;
+                }
+            }
+            for i in 0..n {
+                if fixed[i] {
+                    continue;
+                }
+                for k in 0..3 {
+                    x[3 * i + k] = c[k] + factor * (x[3 * i + k] - c[k]);
+                }
+            }
+        }
+    }
+}
+
+/// Builds the world: springs from the mesh as built (times `rest_scale`),
+/// then `relax`, then `perturb`, then ω_max and Δt.
+pub fn build(scene: &Scene) -> Built {
+    let edges = scene.mesh.unique_edges();
+    let springs = Springs::from_rest(&edges, &scene.mesh.positions, scene.rest_scale);
+    let params = Params {
+        model: scene.model,
+        k: scene.k,
+        m: scene.m,
+        kappa: scene.kappa,
+        dt: 1e-3,
+        scheme: scene.scheme,
+    };
+    let mut world = World::new(
+        scene.mesh.clone(),
+        springs,
+        scene.drive.clone(),
+        params,
+        scene.mesh.positions.clone(),
+    );
+    let mut relax_residual = None;
+    if let Relax::On { tolerance, max_iters } = &scene.relax {
+        let tol = tolerance.unwrap_or(1e-9 * scene.k * world.topo.mean_rest_len.max(1e-12));
+        relax_residual = Some(sim::relax(&mut world, tol, *max_iters));
+    }
+    if let Some(p) = &scene.perturb {
+        let mut x = world.state.x.clone();
+        apply_perturb(&world.topo.is_fixed, &mut x, p);
+        world.set_initial_positions(x);
+    }
+    let omega = world.omega_max();
+    let (scheme, dt) = match scene.dt {
+        DtChoice::Seconds(s) => (scene.scheme, s),
+        DtChoice::Auto { omega_dt } => (scene.scheme, auto_dt(omega_dt, omega)),
+        DtChoice::Tolerance { tolerance } => {
+            let (s, h) = choose_for_tolerance(tolerance);
+            (s, auto_dt(h, omega))
+        }
+    };
+    let mut p = world.params;
+    p.scheme = scheme;
+    p.dt = dt;
+    world.set_params_unchecked(p);
+    let collider = scene
+        .collision
+        .as_ref()
+        .map(|c| collide::Collider::new(c, &world));
+    let stepper = Stepper::new(&world);
+    Built {
+        world,
+        stepper,
+        relax_residual,
+        collider,
+    }
+}
+
+fn auto_dt(omega_dt: f64, omega: f64) -> f64 {
+    if omega > 0.0 && omega.is_finite() {
+        omega_dt / omega
+    } else {
+        1e-3
+    }
+}
+
+/// Scheme `"auto"`: the cheapest scheme and ωΔt reaching `tolerance`
+/// (relative position error over the run), from the work–precision
+/// measurements recorded in the README (`drape bench work-precision`).
+pub fn choose_for_tolerance(tolerance: f64) -> (Scheme, f64) {
+    // RK4's global error at ωΔt = h behaves like C h⁴; measured C ≈ 0.05 on
+    // the drum and square drum (README table). Above 1e-3 Verlet is cheaper.
+    if tolerance >= 1e-3 {
+        (Scheme::Verlet, 0.2)
+    } else {
+        let h = (tolerance / 0.05).powf(0.25).clamp(0.005, 1.0);
+        (Scheme::Rk4, h)
+    }
+}

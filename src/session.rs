@@ -1,0 +1,273 @@
+//! A running scene: the built world and stepper, the collision stage, output
+//! pacing in simulated time, probes. Shared by the headless CLI and the
+//! server's sim thread. No I/O here either: sinks do that.
+
+use crate::collide::Collider;
+use crate::frame::Frame;
+use crate::scene::{self, Scene};
+use crate::sim::{self, Diagnostics, StepReport, Stepper, World};
+
+/// A probe sample: position and displacement split in the initial frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProbeSample {
+    pub name: String,
+    pub vertex: u32,
+    pub pos: [f64; 3],
+    pub d_t1: f64,
+    pub d_t2: f64,
+    pub d_n: f64,
+}
+
+#[derive(Debug, Clone)]
+struct ProbeFrame {
+    name: String,
+    vertex: u32,
+    origin: [f64; 3],
+    t1: [f64; 3],
+    t2: [f64; 3],
+    n: [f64; 3],
+}
+
+/// One simulation in progress.
+#[derive(Debug)]
+pub struct Session {
+    pub scene: Scene,
+    pub world: World,
+    pub stepper: Stepper,
+    pub collider: Option<Collider>,
+    /// Residual force after `initial.relax`, N.
+    pub relax_residual: Option<f64>,
+    /// Bumped by the server whenever a new scene loads.
+    pub scene_gen: u32,
+    /// Total force evaluations so far.
+    pub evals: u64,
+    probes: Vec<ProbeFrame>,
+}
+
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+fn normalize(a: [f64; 3]) -> [f64; 3] {
+    let l = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
+    if l > 0.0 {
+        [a[0] / l, a[1] / l, a[2] / l]
+    } else {
+        a
+    }
+}
+
+impl Session {
+    pub fn new(scene: Scene) -> Self {
+        let built = scene::build(&scene);
+        let mut s = Session {
+            scene,
+            world: built.world,
+            stepper: built.stepper,
+            collider: built.collider,
+            relax_residual: built.relax_residual,
+            scene_gen: 0,
+            evals: 0,
+            probes: Vec::new(),
+        };
+        s.init_probes();
+        s
+    }
+
+    fn init_probes(&mut self) {
+        let normals = self.world.topo.mesh.vertex_normals(&self.world.initial.x);
+        self.probes = self
+            .scene
+            .probes
+            .iter()
+            .map(|p| {
+                let v = p.vertex as usize;
+                let x = &self.world.initial.x;
+                let mut n = normals[v];
+                if n == [0.0; 3] {
+                    n = [0.0, 0.0, 1.0];
+                }
+                // t1: the x axis projected into the tangent plane (y if x ∥ n).
+                let mut t1 = [1.0 - n[0] * n[0], -n[0] * n[1], -n[0] * n[2]];
+                if t1.iter().map(|c| c * c).sum::<f64>() < 1e-12 {
+                    t1 = [-n[1] * n[0], 1.0 - n[1] * n[1], -n[1] * n[2]];
+                }
+                let t1 = normalize(t1);
+                let t2 = cross(n, t1);
+                ProbeFrame {
+                    name: p.name.clone(),
+                    vertex: p.vertex,
+                    origin: [x[3 * v], x[3 * v + 1], x[3 * v + 2]],
+                    t1,
+                    t2,
+                    n,
+                }
+            })
+            .collect();
+    }
+
+    /// Steps between two output frames (≥ 1).
+    pub fn steps_per_frame(&self) -> u64 {
+        ((1.0 / (self.scene.fps * self.world.params.dt)).round() as u64).max(1)
+    }
+
+    /// `n` steps, with collision resolved after each step. Stops at a trip.
+    pub fn step_n(&mut self, n: u64) -> StepReport {
+        let mut rep = StepReport {
+            stable: self.world.stable,
+            ..Default::default()
+        };
+        if self.collider.is_none() {
+            rep = self.stepper.advance(&mut self.world, n);
+        } else {
+            for _ in 0..n {
+                let r = self.stepper.step(&mut self.world);
+                rep.steps += r.steps;
+                rep.evals += r.evals;
+                rep.stable = r.stable;
+                if !r.stable {
+                    rep.tripped = r.tripped;
+                    break;
+                }
+                if let Some(c) = &mut self.collider
+                    && c.apply(&mut self.world) > 0
+                {
+                    self.stepper.integrator.invalidate();
+                }
+            }
+        }
+        self.evals += rep.evals;
+        rep
+    }
+
+    /// Runs the output-rate guard and builds a frame of the current state.
+    pub fn frame(&mut self) -> Frame {
+        self.world.check_and_snapshot();
+        let diag = self.world.diagnostics();
+        self.frame_with(diag)
+    }
+
+    /// A frame with precomputed diagnostics.
+    pub fn frame_with(&self, diag: Diagnostics) -> Frame {
+        Frame {
+            scene_gen: self.scene_gen,
+            step: self.world.state.step,
+            sim_time: self.world.state.t,
+            positions: self.world.state.x.iter().map(|&v| v as f32).collect(),
+            diag,
+        }
+    }
+
+    /// Current probe samples.
+    pub fn probe_samples(&self) -> Vec<ProbeSample> {
+        let x = &self.world.state.x;
+        self.probes
+            .iter()
+            .map(|p| {
+                let v = p.vertex as usize;
+                let pos = [x[3 * v], x[3 * v + 1], x[3 * v + 2]];
+                let d = [pos[0] - p.origin[0], pos[1] - p.origin[1], pos[2] - p.origin[2]];
+                let dot = |a: [f64; 3]| a[0] * d[0] + a[1] * d[1] + a[2] * d[2];
+                ProbeSample {
+                    name: p.name.clone(),
+                    vertex: p.vertex,
+                    pos,
+                    d_t1: dot(p.t1),
+                    d_t2: dot(p.t2),
+                    d_n: dot(p.n),
+                }
+            })
+            .collect()
+    }
+
+    /// The stages a step of this scene runs (plus output-rate work).
+    pub fn stages(&self) -> Vec<String> {
+        let mut s = sim::stage_names(&self.world);
+        if let Some(c) = &self.collider {
+            s.insert(s.len() - 1, format!("collision:{}", c.spec.obstacles.len()));
+        }
+        s.push("diagnostics@output".into());
+        s
+    }
+
+    /// Back to t = 0.
+    pub fn reset(&mut self) {
+        self.world.reset();
+        self.stepper.integrator.invalidate();
+    }
+}
+
+/// What a headless run measured.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunSummary {
+    pub steps: u64,
+    pub frames: u64,
+    pub evals: u64,
+    pub wall_s: f64,
+    pub initial: Diagnostics,
+    pub last: Diagnostics,
+    /// Largest |relative energy drift| seen at any frame.
+    pub max_abs_drift: f64,
+    pub trip: Option<sim::Trip>,
+}
+
+impl Session {
+    /// Runs `steps` steps, emitting a frame to every sink at output rate (and
+    /// one at the start and one at the end). `progress(done)` is called at
+    /// output rate. Stops early when the guard trips.
+    pub fn run(
+        &mut self,
+        steps: u64,
+        sinks: &mut [&mut dyn crate::sink::FrameSink],
+        mut progress: impl FnMut(u64),
+    ) -> Result<RunSummary, crate::sink::SinkError> {
+        let start = std::time::Instant::now();
+        let f0 = self.frame();
+        for s in sinks.iter_mut() {
+            s.frame(self, &f0)?;
+        }
+        let initial = f0.diag;
+        let mut last = initial;
+        let mut frames = 1;
+        let mut max_abs_drift: f64 = 0.0;
+        let per = self.steps_per_frame();
+        let mut done = 0;
+        let evals0 = self.evals;
+        while done < steps && self.world.stable {
+            let n = per.min(steps - done);
+            let rep = self.step_n(n);
+            done += rep.steps;
+            let f = self.frame();
+            if !self.world.stable {
+                // The guard restored the last good state: report it but do
+                // not emit a frame of a state already emitted.
+                last = f.diag;
+                break;
+            }
+            max_abs_drift = max_abs_drift.max(f.diag.energy_rel_drift.abs());
+            for s in sinks.iter_mut() {
+                s.frame(self, &f)?;
+            }
+            frames += 1;
+            last = f.diag;
+            progress(done);
+        }
+        for s in sinks.iter_mut() {
+            s.finish(self)?;
+        }
+        Ok(RunSummary {
+            steps: done,
+            frames,
+            evals: self.evals - evals0,
+            wall_s: start.elapsed().as_secs_f64(),
+            initial,
+            last,
+            max_abs_drift,
+            trip: self.world.trip,
+        })
+    }
+}
