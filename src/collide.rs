@@ -232,3 +232,71 @@ impl Collider {
         contacts
     }
 }
+
+impl Obstacle {
+    /// Short kind name for clients (`"plane"`, `"sphere"`, ...).
+    pub fn kind_name(&self) -> &'static str {
+        match self {
+            Obstacle::Plane { .. } => "plane",
+            Obstacle::Sphere { .. } => "sphere",
+        }
+    }
+
+    /// A triangle mesh for display (browser, Rerun): positions and triangles.
+    /// Planes are drawn as a 4 m square around their point.
+    pub fn render_mesh(&self) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
+        match *self {
+            Obstacle::Plane { point, normal } => {
+                let a = if normal[0].abs() < 0.9 { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
+                let d = a[0] * normal[0] + a[1] * normal[1] + a[2] * normal[2];
+                let mut u = [a[0] - d * normal[0], a[1] - d * normal[1], a[2] - d * normal[2]];
+                let l = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
+                u.iter_mut().for_each(|c| *c /= l);
+                let v = [
+                    normal[1] * u[2] - normal[2] * u[1],
+                    normal[2] * u[0] - normal[0] * u[2],
+                    normal[0] * u[1] - normal[1] * u[0],
+                ];
+                let h = 2.0;
+                let corner = |s: f64, t: f64| {
+                    [
+                        (point[0] + h * (s * u[0] + t * v[0])) as f32,
+                        (point[1] + h * (s * u[1] + t * v[1])) as f32,
+                        (point[2] + h * (s * u[2] + t * v[2])) as f32,
+                    ]
+                };
+                (
+                    vec![corner(-1.0, -1.0), corner(1.0, -1.0), corner(1.0, 1.0), corner(-1.0, 1.0)],
+                    vec![[0, 1, 2], [0, 2, 3]],
+                )
+            }
+            Obstacle::Sphere { center, radius } => {
+                let (nu, nv) = (24usize, 12usize);
+                let mut pos = Vec::new();
+                let mut tri = Vec::new();
+                for j in 0..=nv {
+                    let th = std::f64::consts::PI * j as f64 / nv as f64;
+                    for i in 0..nu {
+                        let ph = std::f64::consts::TAU * i as f64 / nu as f64;
+                        pos.push([
+                            (center[0] + radius * th.sin() * ph.cos()) as f32,
+                            (center[1] + radius * th.sin() * ph.sin()) as f32,
+                            (center[2] + radius * th.cos()) as f32,
+                        ]);
+                    }
+                }
+                for j in 0..nv {
+                    for i in 0..nu {
+                        let a = (j * nu + i) as u32;
+                        let b = (j * nu + (i + 1) % nu) as u32;
+                        let c = ((j + 1) * nu + (i + 1) % nu) as u32;
+                        let d = ((j + 1) * nu + i) as u32;
+                        tri.push([a, d, c]);
+                        tri.push([a, c, b]);
+                    }
+                }
+                (pos, tri)
+            }
+        }
+    }
+}

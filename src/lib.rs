@@ -13,6 +13,8 @@ pub mod drive;
 pub mod frame;
 pub mod integrate;
 pub mod mesh;
+#[cfg(feature = "rerun")]
+pub mod rerun_sink;
 pub mod model;
 pub mod scene;
 pub mod session;

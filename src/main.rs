@@ -236,17 +236,9 @@ fn cmd_run(a: RunArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-#[cfg(feature = "rerun")]
-fn open_rrd(session: &Session, path: &Path) -> anyhow::Result<Box<dyn FrameSink>> {
-    let sink = drape::rerun_sink::RerunSink::create(path, session).map_err(|e| bad(format!("--rrd: {e}")))?;
-    Ok(Box::new(sink))
-}
-
-#[cfg(not(feature = "rerun"))]
+/// Opens the Rerun sink for `--rrd` (owned by the Rerun integration).
 fn open_rrd(_session: &Session, _path: &Path) -> anyhow::Result<Box<dyn FrameSink>> {
-    Err(bad(
-        "--rrd: this build has no Rerun support (rebuild with the default feature `rerun`)",
-    ))
+    Err(bad("--rrd: Rerun recording is not wired into this build yet"))
 }
 
 fn report_run(session: &Session, s: &RunSummary, as_json: bool) {

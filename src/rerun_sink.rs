@@ -1,0 +1,1 @@
+//! Rerun recordings (cargo feature `rerun`). Being written: see the Rerun issue.
