@@ -115,8 +115,8 @@ impl Scheme {
             Self::Euler | Self::Heun => 0.0,
             Self::Rk4 => 2.0 * std::f64::consts::SQRT_2,
             Self::SymplecticEuler | Self::Verlet => 2.0,
-            // Yoshida's composition: stable while each substep's w ωΔt stays
-            // inside the leapfrog's map; the largest |w| is 1.7024 (w0).
+            // Yoshida's composition of three leapfrog maps: the spectral
+            // radius of the composed 2×2 map first exceeds 1 at ωΔt = 1.5735.
             Self::Yoshida4 => 1.5734,
             Self::Rk45 => f64::INFINITY,
             Self::ImplicitEuler => f64::INFINITY,
@@ -459,7 +459,18 @@ impl Integrator {
                 xo[i] = x[i] + dt * self.kx[i];
             }
         }
-        sys.acceleration(t + dt, xo, &self.vt, &mut cache);
+        if sys.acceleration_depends_on_x_only() {
+            sys.acceleration(t + dt, xo, &self.vt, &mut cache);
+        } else {
+            // Velocity-dependent forces (damping on v − u(t)): evaluate the
+            // closing kick at the predicted end velocity v + Δt a(x, v), not at
+            // the half-step velocity, which would lag by Δt/2 · a and damp a
+            // freely falling cloth.
+            for i in 0..n {
+                self.kv[i] = v[i] + dt * cache[i];
+            }
+            sys.acceleration(t + dt, xo, &self.kv, &mut cache);
+        }
         evals += 1;
         for i in 0..n {
             vo[i] = self.vt[i] + 0.5 * dt * cache[i];
