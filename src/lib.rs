@@ -12,10 +12,11 @@ pub mod collide;
 pub mod drive;
 pub mod frame;
 pub mod integrate;
+pub mod measure;
 pub mod mesh;
+pub mod model;
 #[cfg(feature = "rerun")]
 pub mod rerun_sink;
-pub mod model;
 pub mod scene;
 pub mod session;
 pub mod sim;

@@ -236,9 +236,21 @@ fn cmd_run(a: RunArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Opens the Rerun sink for `--rrd` (owned by the Rerun integration).
-fn open_rrd(_session: &Session, _path: &Path) -> anyhow::Result<Box<dyn FrameSink>> {
-    Err(bad("--rrd: Rerun recording is not wired into this build yet"))
+/// Opens the Rerun sink for `--rrd` (owned by the Rerun integration). An
+/// unwritable path is bad input (exit code 2), reported before the run.
+#[cfg(feature = "rerun")]
+fn open_rrd(session: &Session, path: &Path) -> anyhow::Result<Box<dyn FrameSink>> {
+    let sink = drape::rerun_sink::RerunSink::create(path, session).map_err(|e| bad(format!("--rrd: {e}")))?;
+    Ok(Box::new(sink))
+}
+
+/// Without the `rerun` feature there is no recorder: say how to get one.
+#[cfg(not(feature = "rerun"))]
+fn open_rrd(_session: &Session, path: &Path) -> anyhow::Result<Box<dyn FrameSink>> {
+    Err(bad(format!(
+        "--rrd {}: this drape was built without Rerun support (rebuild with the default cargo feature `rerun`)",
+        path.display()
+    )))
 }
 
 fn report_run(session: &Session, s: &RunSummary, as_json: bool) {
@@ -284,6 +296,13 @@ fn report_run(session: &Session, s: &RunSummary, as_json: bool) {
         "spring_evals_per_s": evals_per_s,
         "force_evals": s.evals,
     });
+    let mut v = v;
+    if let Some(y) = drape::measure::youngs_modulus(session) {
+        v["youngs_modulus"] = json!({
+            "force": y.force, "length": y.length, "width": y.width, "elongation": y.elongation,
+            "modulus": y.modulus, "ratio_to_k": y.ratio_to_k, "mid_width_ratio": y.mid_width_ratio,
+        });
+    }
     if as_json {
         println!("{v}");
     } else {
@@ -317,6 +336,12 @@ fn report_run(session: &Session, s: &RunSummary, as_json: bool) {
         );
         println!("  stages: {}", session.stages().join(", "));
         println!("  {:.3e} spring evaluations/s", evals_per_s);
+        if let Some(y) = drape::measure::youngs_modulus(session) {
+            println!(
+                "  Young's surface modulus E_s = F l / (D Δl) = {:.4e} N/m = {:.4} k (Δl = {:.4e} m); mid width {:.4} of rest",
+                y.modulus, y.ratio_to_k, y.elongation, y.mid_width_ratio
+            );
+        }
         match s.trip {
             None => println!("  stable"),
             Some(t) => println!("  UNSTABLE: {t}; last good state kept (t = {:.4} s)", w.state.t),

@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Runs every check drape has, on a fresh machine too: installs what is
+# missing (scripts/setup.sh), then formatting, lints, the Rust tests (with and
+# without the default `rerun` feature; the Rerun read-back is a Rust test that
+# drives the official CLI), and the browser tests against a real server.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export RERUN_BIN="$PWD/.venv/bin/rerun"
+
+step() { printf '\n== %s ==\n' "$*"; }
+
+step "setup"
+scripts/setup.sh all
+
+step "cargo fmt --check"
+cargo fmt --all -- --check
+
+step "cargo clippy --all-targets -- -D warnings"
+cargo clippy --all-targets -- -D warnings
+cargo clippy --no-default-features --all-targets -- -D warnings
+
+step "cargo test (default features: rerun on)"
+cargo test --all-targets
+
+step "cargo test --no-default-features"
+cargo test --no-default-features --lib --tests
+
+if [[ -f tests/browser/run.mjs ]]; then
+  step "browser tests (headless chromium + playwright-core)"
+  cargo build --bin drape
+  DRAPE_BIN="$PWD/target/debug/drape" node --test tests/browser/
+fi
+
+step "all checks passed"
