@@ -8,16 +8,21 @@
 //! "Architecture".
 
 pub mod analysis;
+pub mod canopy;
 pub mod collide;
 pub mod drive;
+pub mod fluid;
 pub mod frame;
+pub mod ib;
 pub mod integrate;
 pub mod measure;
 pub mod mesh;
 pub mod model;
 #[cfg(feature = "rerun")]
 pub mod rerun_sink;
+pub mod runner;
 pub mod scene;
+pub mod server;
 pub mod session;
 pub mod sim;
 pub mod sink;

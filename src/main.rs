@@ -30,6 +30,36 @@ enum Cmd {
     Run(RunArgs),
     /// The scalar test y' = iωy: relative energy change after N steps.
     Oscillator(OscArgs),
+    /// Serve the live simulation: REST API, WebSocket stream and the web client.
+    Serve(ServeArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct ServeArgs {
+    /// Scene file to start with; the scenes its folder holds load by name.
+    #[arg(default_value = "scenes/drum.json")]
+    scene: PathBuf,
+    /// Address to listen on (port 0: any free port; the chosen one is printed).
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    addr: std::net::SocketAddr,
+    /// Record the session into this Rerun file from the start.
+    #[arg(long)]
+    rrd: Option<PathBuf>,
+    /// Folder for `POST /api/record` (default: `recordings/` next to the scenes folder).
+    #[arg(long)]
+    recordings: Option<PathBuf>,
+    /// The web client's folder (default: `web/`).
+    #[arg(long)]
+    web: Option<PathBuf>,
+    /// Start paused (manual stepping) instead of playing in real time.
+    #[arg(long)]
+    paused: bool,
+    /// Play as fast as possible instead of in real time.
+    #[arg(long)]
+    fast: bool,
+    /// Allow cross-origin requests from this origin (CORS is off by default).
+    #[arg(long)]
+    cors_origin: Option<String>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -110,6 +140,7 @@ fn main() -> ExitCode {
     let res = match cli.cmd {
         Cmd::Run(a) => cmd_run(a),
         Cmd::Oscillator(a) => cmd_oscillator(a),
+        Cmd::Serve(a) => cmd_serve(a),
     };
     match res {
         Ok(()) => ExitCode::SUCCESS,
@@ -403,4 +434,52 @@ fn cmd_oscillator(a: OscArgs) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+fn cmd_serve(a: ServeArgs) -> anyhow::Result<()> {
+    use std::io::Write;
+    use tracing_subscriber::EnvFilter;
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(
+            EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info,tower_http=info")),
+        )
+        .with_writer(std::io::stderr)
+        .try_init();
+    if !a.scene.is_file() {
+        return Err(bad(format!("{}: (file): no such scene file", a.scene.display())));
+    }
+    let scene_dir = match a.scene.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let mut config = drape::server::Config::new(scene_dir, a.scene.clone());
+    config.addr = a.addr;
+    config.rrd = a.rrd;
+    config.cors_origin = a.cors_origin;
+    if let Some(r) = a.recordings {
+        config.recordings_dir = r;
+    }
+    if let Some(w) = a.web {
+        config.web_dir = w;
+    }
+    config.runner.running = !a.paused;
+    if a.fast {
+        config.runner.pacing = drape::runner::Pacing::Fast;
+    }
+    let rt = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    rt.block_on(async move {
+        let server = drape::server::spawn(config).await.map_err(|e| match e {
+            drape::server::ServerError::Bind { .. } => anyhow::Error::new(e),
+            other => bad(other.to_string()),
+        })?;
+        // Tests and scripts read this line to learn the port.
+        let mut out = std::io::stdout().lock();
+        writeln!(out, "listening on http://{}", server.addr)?;
+        out.flush()?;
+        drop(out);
+        tokio::signal::ctrl_c().await?;
+        tracing::info!("Ctrl-C: shutting down");
+        server.shutdown().await?;
+        Ok(())
+    })
 }

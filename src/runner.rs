@@ -1,0 +1,627 @@
+//! The sim thread: one plain `std::thread` owns the running [`Session`] and
+//! steps it; everything else talks to it by message.
+//!
+//! Channels, and what a slow party does to them:
+//! - **commands in**: a `std::sync::mpsc` channel of jobs (closures run on the
+//!   sim thread between two chunks of steps), each carrying a
+//!   `tokio::sync::oneshot` for its reply. The sim thread drains every pending
+//!   job before the next chunk, so a job waits at most one chunk (one output
+//!   frame's worth of steps). A caller that stops waiting only drops its reply.
+//! - **frames out**: a `tokio::sync::watch` holding the latest [`Published`]
+//!   frame, encoded once into `Bytes` that every WebSocket client shares
+//!   (cloning is a reference count). Latest wins: a client that reads slowly
+//!   (or never) just skips frames; the sim thread never waits for anyone.
+//! - **stats out**: a second `watch` with the latest [`Stats`], refreshed after
+//!   every job and every published frame, so `GET /api/stats` never waits for
+//!   the sim thread.
+//!
+//! Pacing while playing: [`Pacing::RealTime`] sleeps so that simulated time
+//! follows wall time; when the machine is too slow it runs flat out and
+//! [`Stats::keeping_real_time`] turns false. [`Pacing::Fast`] never sleeps.
+//! Paused, the thread blocks on the command channel and moves only by
+//! `step` commands (manual stepping).
+
+use std::path::PathBuf;
+use std::sync::{Arc, mpsc};
+use std::time::{Duration, Instant};
+
+use bytes::Bytes;
+use tokio::sync::{oneshot, watch};
+
+use crate::frame::Frame;
+use crate::session::Session;
+use crate::sim::{Diagnostics, ParamError, Params, ParamsUpdate};
+
+/// Wall-clock cap on publications in [`Pacing::Fast`]: no client can show
+/// more than this many frames per second, so encoding more is waste.
+pub const MAX_PUBLISH_HZ: f64 = 60.0;
+
+/// Real time counts as kept while the simulated/wall ratio stays above this.
+const REAL_TIME_TOLERANCE: f64 = 0.95;
+
+/// Window over which steps/s and the real-time factor are measured, s.
+const RATE_WINDOW_S: f64 = 0.5;
+
+/// When real-time pacing falls this far behind, the debt is dropped instead
+/// of being caught up in a burst.
+const MAX_LAG: Duration = Duration::from_millis(100);
+
+/// How a playing simulation advances.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pacing {
+    /// Simulated time follows wall time (or runs flat out when it cannot).
+    RealTime,
+    /// As fast as possible.
+    Fast,
+}
+
+impl Pacing {
+    pub fn name(self) -> &'static str {
+        match self {
+            Pacing::RealTime => "realtime",
+            Pacing::Fast => "fast",
+        }
+    }
+
+    pub fn from_name(s: &str) -> Option<Self> {
+        match s {
+            "realtime" => Some(Pacing::RealTime),
+            "fast" => Some(Pacing::Fast),
+            _ => None,
+        }
+    }
+}
+
+/// One output frame as published to every client.
+#[derive(Debug, Clone)]
+pub struct Published {
+    /// Publication counter, 1, 2, …; a reader that sees a jump skipped frames.
+    pub seq: u64,
+    pub scene_gen: u32,
+    pub step: u64,
+    pub sim_time: f64,
+    /// The wire message (`Frame::encode`), encoded once and shared.
+    pub bytes: Bytes,
+}
+
+/// What `GET /api/stats` reports; refreshed by the sim thread.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Stats {
+    pub scene_gen: u32,
+    /// Simulated time, s.
+    pub time: f64,
+    pub steps: u64,
+    /// Steps per wall second over the last measuring window (0 when paused).
+    pub steps_per_second: f64,
+    /// Energies of the state at `steps`.
+    pub diag: Diagnostics,
+    /// ω_max for the current k and m, rad/s.
+    pub omega_max: f64,
+    pub dt: f64,
+    pub dt_limit: f64,
+    /// False once the blow-up guard tripped (the last good state is kept).
+    pub stable: bool,
+    pub trip: Option<String>,
+    pub running: bool,
+    pub pacing: Pacing,
+    /// Simulated seconds per wall second over the last window while playing.
+    pub real_time_factor: f64,
+    /// False when real-time pacing cannot keep up with wall time.
+    pub keeping_real_time: bool,
+    /// Wall time since the runner started, s (the clock of `steps_per_second`).
+    pub uptime_s: f64,
+    /// Frames published so far (all scenes).
+    pub frames_published: u64,
+    /// File being recorded to, if any.
+    pub recording: Option<PathBuf>,
+    /// The last recording error, if the sink failed.
+    pub record_error: Option<String>,
+}
+
+/// A job for the sim thread.
+type Job = Box<dyn FnOnce(&mut Sim) + Send>;
+
+/// The sim thread has ended (the server is shutting down or it panicked).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("the simulation thread has stopped")]
+pub struct RunnerGone;
+
+/// How to start the runner.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunnerOptions {
+    /// Start playing (true) or paused for manual stepping (false).
+    pub running: bool,
+    pub pacing: Pacing,
+}
+
+impl Default for RunnerOptions {
+    fn default() -> Self {
+        Self {
+            running: true,
+            pacing: Pacing::RealTime,
+        }
+    }
+}
+
+/// The async side's handle to the sim thread. Cheap to clone; the thread
+/// ends when the last handle is dropped or [`Runner::shutdown`] is called.
+#[derive(Debug, Clone)]
+pub struct Runner {
+    jobs: mpsc::Sender<Job>,
+    frames: watch::Receiver<Arc<Published>>,
+    stats: watch::Receiver<Stats>,
+    thread: Arc<std::sync::Mutex<Option<std::thread::JoinHandle<()>>>>,
+}
+
+impl Runner {
+    /// Starts the sim thread with `session` and publishes its first frame.
+    pub fn spawn(mut session: Session, opts: RunnerOptions) -> Self {
+        let first = Arc::new(Published {
+            seq: 0,
+            scene_gen: session.scene_gen,
+            step: session.world.state.step,
+            sim_time: session.world.state.t,
+            bytes: Bytes::from(session.frame().encode()),
+        });
+        let (frames_tx, frames) = watch::channel(first);
+        let stats0 = Stats::of(&mut session, opts.running, opts.pacing);
+        let (stats_tx, stats) = watch::channel(stats0);
+        let (jobs, rx) = mpsc::channel::<Job>();
+        let thread = std::thread::Builder::new()
+            .name("drape-sim".into())
+            .spawn(move || {
+                // The `Sim` is built here so that nothing it owns (a Rerun
+                // stream, later) ever has to cross threads.
+                let now = Instant::now();
+                let meter = RateMeter::new(now, &session);
+                let mut sim = Sim {
+                    session,
+                    running: opts.running,
+                    pacing: opts.pacing,
+                    frames_tx,
+                    stats_tx,
+                    seq: 0,
+                    started: now,
+                    last_publish: now,
+                    deadline: now,
+                    meter,
+                    steps_per_second: 0.0,
+                    real_time_factor: 0.0,
+                    keeping_real_time: true,
+                    recording: None,
+                    record_error: None,
+                    quit: false,
+                };
+                sim.publish_now();
+                sim.refresh_stats();
+                sim.run(rx);
+            })
+            .expect("the OS refused to start the sim thread");
+        Self {
+            jobs,
+            frames,
+            stats,
+            thread: Arc::new(std::sync::Mutex::new(Some(thread))),
+        }
+    }
+
+    /// Runs `f` on the sim thread between two chunks and returns its result.
+    /// The stats watch is refreshed before the reply is sent.
+    pub async fn call<R: Send + 'static>(
+        &self,
+        f: impl FnOnce(&mut Sim) -> R + Send + 'static,
+    ) -> Result<R, RunnerGone> {
+        let (tx, rx) = oneshot::channel();
+        let job: Job = Box::new(move |sim| {
+            let out = f(sim);
+            sim.refresh_stats();
+            // The caller may have gone away (request cancelled): then the
+            // result is simply dropped.
+            let _ = tx.send(out);
+        });
+        self.jobs.send(job).map_err(|_| RunnerGone)?;
+        rx.await.map_err(|_| RunnerGone)
+    }
+
+    /// A receiver of the latest published frame.
+    pub fn frames(&self) -> watch::Receiver<Arc<Published>> {
+        self.frames.clone()
+    }
+
+    /// A receiver of the latest stats.
+    pub fn stats_watch(&self) -> watch::Receiver<Stats> {
+        self.stats.clone()
+    }
+
+    /// The latest stats, without waiting for the sim thread.
+    pub fn stats(&self) -> Stats {
+        self.stats.borrow().clone()
+    }
+
+    /// Stops the sim thread (finishing any recording) and waits for it.
+    /// Blocks for at most one chunk; call it from a blocking context.
+    pub fn shutdown(&self) {
+        let handle = self.thread.lock().ok().and_then(|mut h| h.take());
+        if let Some(h) = handle {
+            let _ = self.jobs.send(Box::new(|sim: &mut Sim| sim.quit = true));
+            let _ = h.join();
+        }
+    }
+}
+
+/// Measures steps/s and simulated/wall time over a short window.
+#[derive(Debug, Clone, Copy)]
+struct RateMeter {
+    since: Instant,
+    steps0: u64,
+    sim_t0: f64,
+}
+
+impl RateMeter {
+    fn new(now: Instant, session: &Session) -> Self {
+        Self {
+            since: now,
+            steps0: session.world.state.step,
+            sim_t0: session.world.state.t,
+        }
+    }
+}
+
+/// An open recording (cargo feature `rerun`).
+#[cfg(feature = "rerun")]
+struct Recording {
+    sink: crate::rerun_sink::RerunSink,
+    path: PathBuf,
+}
+
+/// Why a control command or a recording request was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SimError {
+    #[error("the simulation stopped ({0}); reset or load a scene to go on")]
+    Unstable(String),
+    #[error("already recording to {0}")]
+    AlreadyRecording(String),
+    #[error("not recording")]
+    NotRecording,
+    #[error("recording failed: {0}")]
+    Sink(String),
+}
+
+/// The state the sim thread owns. Reached only through [`Runner::call`].
+pub struct Sim {
+    /// The running scene. Jobs may read it freely; jobs that change the
+    /// state should go through the methods below so frames and stats follow.
+    pub session: Session,
+    running: bool,
+    pacing: Pacing,
+    frames_tx: watch::Sender<Arc<Published>>,
+    stats_tx: watch::Sender<Stats>,
+    seq: u64,
+    started: Instant,
+    last_publish: Instant,
+    /// Real-time pacing: the wall instant the next chunk is due.
+    deadline: Instant,
+    meter: RateMeter,
+    steps_per_second: f64,
+    real_time_factor: f64,
+    keeping_real_time: bool,
+    #[cfg(feature = "rerun")]
+    recording: Option<Recording>,
+    #[cfg(not(feature = "rerun"))]
+    recording: Option<std::convert::Infallible>,
+    record_error: Option<String>,
+    quit: bool,
+}
+
+impl std::fmt::Debug for Sim {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Sim")
+            .field("scene", &self.session.scene.name)
+            .field("running", &self.running)
+            .field("pacing", &self.pacing)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Stats {
+    fn of(session: &mut Session, running: bool, pacing: Pacing) -> Self {
+        let w = &mut session.world;
+        let diag = w.diagnostics();
+        Stats {
+            scene_gen: session.scene_gen,
+            time: w.state.t,
+            steps: w.state.step,
+            steps_per_second: 0.0,
+            diag,
+            omega_max: w.omega_max(),
+            dt: w.params.dt,
+            dt_limit: w.dt_limit(),
+            stable: w.stable,
+            trip: w.trip.map(|t| t.to_string()),
+            running,
+            pacing,
+            real_time_factor: 0.0,
+            keeping_real_time: true,
+            uptime_s: 0.0,
+            frames_published: 0,
+            recording: None,
+            record_error: None,
+        }
+    }
+}
+
+impl Sim {
+    /// The thread's loop: jobs first, then one chunk of steps when due.
+    fn run(&mut self, rx: mpsc::Receiver<Job>) {
+        use mpsc::RecvTimeoutError::{Disconnected, Timeout};
+        while !self.quit {
+            let msg = if !self.running {
+                // Paused: nothing to do until someone asks.
+                rx.recv().map_err(|_| Disconnected)
+            } else {
+                let wait = match self.pacing {
+                    Pacing::Fast => Duration::ZERO,
+                    Pacing::RealTime => self.deadline.saturating_duration_since(Instant::now()),
+                };
+                if wait.is_zero() {
+                    rx.try_recv().map_err(|e| match e {
+                        mpsc::TryRecvError::Empty => Timeout,
+                        mpsc::TryRecvError::Disconnected => Disconnected,
+                    })
+                } else {
+                    rx.recv_timeout(wait)
+                }
+            };
+            match msg {
+                Ok(job) => job(self),
+                Err(Timeout) => self.chunk(),
+                Err(Disconnected) => break,
+            }
+        }
+        let _ = self.finish_recording();
+    }
+
+    /// One output interval of steps while playing, then the output-rate work.
+    fn chunk(&mut self) {
+        let per = self.session.steps_per_frame();
+        let dt = self.session.world.params.dt;
+        let rep = self.session.step_n(per);
+        let good = self.session.world.check_and_snapshot();
+        let now = Instant::now();
+        self.measure(now);
+        if !rep.stable || !good {
+            // The guard restored the last good state: stop there.
+            self.running = false;
+            self.steps_per_second = 0.0;
+            self.publish_now();
+            self.refresh_stats();
+            return;
+        }
+        let due = match self.pacing {
+            Pacing::RealTime => true,
+            Pacing::Fast => now.duration_since(self.last_publish).as_secs_f64() >= 1.0 / MAX_PUBLISH_HZ,
+        };
+        if due || self.recording.is_some() {
+            let diag = self.session.world.diagnostics();
+            let frame = self.session.frame_with(diag);
+            self.record(&frame);
+            if due {
+                self.publish(&frame, now);
+                self.refresh_stats_with(diag);
+            }
+        }
+        if self.pacing == Pacing::RealTime {
+            self.deadline += Duration::from_secs_f64(rep.steps as f64 * dt);
+            if now > self.deadline + MAX_LAG {
+                // Too slow for real time: run flat out, without a catch-up burst.
+                self.deadline = now;
+            }
+        }
+    }
+
+    fn measure(&mut self, now: Instant) {
+        let el = now.duration_since(self.meter.since).as_secs_f64();
+        if el >= RATE_WINDOW_S {
+            let st = &self.session.world.state;
+            self.steps_per_second = (st.step.saturating_sub(self.meter.steps0)) as f64 / el;
+            self.real_time_factor = (st.t - self.meter.sim_t0) / el;
+            self.keeping_real_time = self.real_time_factor >= REAL_TIME_TOLERANCE;
+            self.meter = RateMeter::new(now, &self.session);
+        }
+    }
+
+    fn restart_clocks(&mut self) {
+        let now = Instant::now();
+        self.meter = RateMeter::new(now, &self.session);
+        self.deadline = now;
+    }
+
+    fn publish(&mut self, frame: &Frame, now: Instant) {
+        self.seq += 1;
+        let p = Published {
+            seq: self.seq,
+            scene_gen: frame.scene_gen,
+            step: frame.step,
+            sim_time: frame.sim_time,
+            bytes: Bytes::from(frame.encode()),
+        };
+        // `send_replace` works with or without receivers and never waits.
+        self.frames_tx.send_replace(Arc::new(p));
+        self.last_publish = now;
+    }
+
+    /// Publishes (and records) the current state right away.
+    fn publish_now(&mut self) {
+        let diag = self.session.world.diagnostics();
+        let frame = self.session.frame_with(diag);
+        self.record(&frame);
+        self.publish(&frame, Instant::now());
+    }
+
+    fn refresh_stats(&mut self) {
+        let diag = self.session.world.diagnostics();
+        self.refresh_stats_with(diag);
+    }
+
+    fn refresh_stats_with(&mut self, diag: Diagnostics) {
+        let w = &self.session.world;
+        let s = Stats {
+            scene_gen: self.session.scene_gen,
+            time: w.state.t,
+            steps: w.state.step,
+            steps_per_second: if self.running { self.steps_per_second } else { 0.0 },
+            diag,
+            omega_max: w.omega_max(),
+            dt: w.params.dt,
+            dt_limit: w.dt_limit(),
+            stable: w.stable,
+            trip: w.trip.map(|t| t.to_string()),
+            running: self.running,
+            pacing: self.pacing,
+            real_time_factor: self.real_time_factor,
+            keeping_real_time: self.keeping_real_time,
+            uptime_s: self.started.elapsed().as_secs_f64(),
+            frames_published: self.seq,
+            recording: self.recording_path(),
+            record_error: self.record_error.clone(),
+        };
+        self.stats_tx.send_replace(s);
+    }
+
+    pub fn running(&self) -> bool {
+        self.running
+    }
+
+    pub fn pacing(&self) -> Pacing {
+        self.pacing
+    }
+
+    /// Starts (or keeps) playing, optionally switching the pacing.
+    pub fn play(&mut self, pacing: Option<Pacing>) -> Result<(), SimError> {
+        if let Some(t) = self.session.world.trip {
+            return Err(SimError::Unstable(t.to_string()));
+        }
+        if let Some(p) = pacing {
+            self.pacing = p;
+        }
+        if !self.running {
+            self.running = true;
+            self.steps_per_second = 0.0;
+            self.keeping_real_time = true;
+        }
+        self.restart_clocks();
+        Ok(())
+    }
+
+    pub fn pause(&mut self) {
+        self.running = false;
+        self.steps_per_second = 0.0;
+        self.publish_now();
+    }
+
+    /// Manual stepping: `n` steps now, then a frame.
+    pub fn step(&mut self, n: u64) -> Result<u64, SimError> {
+        if let Some(t) = self.session.world.trip {
+            return Err(SimError::Unstable(t.to_string()));
+        }
+        let rep = self.session.step_n(n);
+        self.session.world.check_and_snapshot();
+        if !self.session.world.stable {
+            self.running = false;
+        }
+        self.publish_now();
+        Ok(rep.steps)
+    }
+
+    /// Back to t = 0 with the current parameters; the guard is re-armed.
+    pub fn reset(&mut self) {
+        self.session.reset();
+        self.restart_clocks();
+        self.publish_now();
+    }
+
+    /// Validates and applies a parameter change between two steps.
+    pub fn set_params(&mut self, up: &ParamsUpdate) -> Result<Params, ParamError> {
+        let p = self.session.world.apply_params(up)?;
+        #[cfg(feature = "rerun")]
+        if let Some(r) = &mut self.recording {
+            let st = &self.session.world.state;
+            r.sink.log_params(&p, st.t, st.step);
+        }
+        Ok(p)
+    }
+
+    /// Replaces the running scene (built off-thread by the caller). Any
+    /// recording of the old scene is finished first; returns its file.
+    pub fn load(&mut self, mut session: Session) -> Option<PathBuf> {
+        let finished = self.finish_recording().ok().flatten();
+        session.scene_gen = self.session.scene_gen.wrapping_add(1);
+        self.session = session;
+        self.restart_clocks();
+        self.publish_now();
+        finished
+    }
+
+    fn recording_path(&self) -> Option<PathBuf> {
+        #[cfg(feature = "rerun")]
+        {
+            self.recording.as_ref().map(|r| r.path.clone())
+        }
+        #[cfg(not(feature = "rerun"))]
+        {
+            None
+        }
+    }
+
+    /// Feeds a frame to the recording; a failing sink ends the recording and
+    /// leaves its reason in the stats (the simulation goes on).
+    fn record(&mut self, frame: &Frame) {
+        #[cfg(feature = "rerun")]
+        if let Some(r) = &mut self.recording
+            && let Err(e) = crate::sink::FrameSink::frame(&mut r.sink, &self.session, frame)
+        {
+            self.record_error = Some(e.to_string());
+            self.recording = None;
+        }
+        #[cfg(not(feature = "rerun"))]
+        let _ = frame;
+    }
+
+    /// Finishes the open recording, if any; returns its file.
+    fn finish_recording(&mut self) -> Result<Option<PathBuf>, SimError> {
+        #[cfg(feature = "rerun")]
+        if let Some(mut r) = self.recording.take() {
+            crate::sink::FrameSink::finish(&mut r.sink, &self.session).map_err(|e| {
+                self.record_error = Some(e.to_string());
+                SimError::Sink(e.to_string())
+            })?;
+            return Ok(Some(r.path));
+        }
+        Ok(None)
+    }
+
+    /// Starts recording the running scene to `path` (chosen by the server,
+    /// never by a client).
+    #[cfg(feature = "rerun")]
+    pub fn start_recording(&mut self, path: PathBuf) -> Result<PathBuf, SimError> {
+        if let Some(r) = &self.recording {
+            return Err(SimError::AlreadyRecording(r.path.display().to_string()));
+        }
+        let mut sink = crate::rerun_sink::RerunSink::create(&path, &self.session)
+            .map_err(|e| SimError::Sink(e.to_string()))?;
+        let st = &self.session.world.state;
+        sink.log_params(&self.session.world.params, st.t, st.step);
+        self.record_error = None;
+        self.recording = Some(Recording {
+            sink,
+            path: path.clone(),
+        });
+        Ok(path)
+    }
+
+    /// Stops the recording and flushes its file.
+    #[cfg(feature = "rerun")]
+    pub fn stop_recording(&mut self) -> Result<PathBuf, SimError> {
+        self.finish_recording()?.ok_or(SimError::NotRecording)
+    }
+}

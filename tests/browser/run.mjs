@@ -1,0 +1,286 @@
+// Browser tests of the web client: a real `drape serve` on a free loopback
+// port, driven by headless Debian Chromium through playwright-core.
+//
+//   cargo build && (cd web && npm ci) && node --test tests/browser/run.mjs
+//
+// DRAPE_BIN overrides the server binary (default target/debug/drape);
+// CHROMIUM overrides the browser (default /usr/bin/chromium). Writes
+// docs/screenshot.png (the README's picture).
+
+import { test, before, after } from 'node:test';
+import assert from 'node:assert/strict';
+import { spawn } from 'node:child_process';
+import { mkdtempSync, rmSync, mkdirSync, writeFileSync } from 'node:fs';
+import { createRequire } from 'node:module';
+import { tmpdir } from 'node:os';
+import path from 'node:path';
+import { fileURLToPath } from 'node:url';
+
+const repo = path.resolve(path.dirname(fileURLToPath(import.meta.url)), '../..');
+// playwright-core is a dev dependency of web/ (web/node_modules).
+const { chromium } = createRequire(path.join(repo, 'web', 'package.json'))('playwright-core');
+
+const BIN = process.env.DRAPE_BIN || path.join(repo, 'target', 'debug', 'drape');
+const CHROMIUM = process.env.CHROMIUM || '/usr/bin/chromium';
+const BACKGROUND = [0x1b, 0x1e, 0x24]; // scene3.background in web/app.js
+
+let server = null;
+let base = null;
+let browser = null;
+let page = null;
+let userDataDir = null;
+const consoleErrors = [];
+
+/** Starts `drape serve`, resolves with its base URL from the stdout line. */
+function startServer(addr) {
+  return new Promise((resolve, reject) => {
+    const child = spawn(BIN, ['serve', '--addr', addr], { cwd: repo, stdio: ['ignore', 'pipe', 'pipe'] });
+    let out = '';
+    let err = '';
+    const timer = setTimeout(() => reject(new Error(`no "listening on" line within 120 s; stderr:\n${err}`)), 120_000);
+    child.stdout.on('data', (d) => {
+      out += d;
+      const m = out.match(/listening on (http:\/\/\S+)/);
+      if (m) {
+        clearTimeout(timer);
+        resolve({ child, url: m[1] });
+      }
+    });
+    child.stderr.on('data', (d) => {
+      err += d;
+    });
+    child.on('exit', (code) => {
+      clearTimeout(timer);
+      reject(new Error(`drape serve exited with ${code} before listening; stderr:\n${err}`));
+    });
+  });
+}
+
+function stopServer(child) {
+  return new Promise((resolve) => {
+    if (child.exitCode !== null) return resolve();
+    child.once('exit', () => resolve());
+    child.kill('SIGINT');
+  });
+}
+
+async function api(method, p, body) {
+  const r = await fetch(`${base}/api${p}`, {
+    method,
+    headers: body ? { 'content-type': 'application/json' } : {},
+    body: body ? JSON.stringify(body) : undefined,
+  });
+  return { status: r.status, body: await r.json() };
+}
+
+/** Canvas screenshot as base64 PNG. */
+async function shot() {
+  return (await page.locator('#scene-canvas').screenshot()).toString('base64');
+}
+
+/**
+ * Decodes PNGs in the page and measures them: the share of non-background
+ * pixels in the centre box (middle 40 %), and the share of centre pixels
+ * that differ between `a` and `b`.
+ */
+async function measure(a, b) {
+  return page.evaluate(
+    async ({ a, b, bg }) => {
+      const load = async (b64) => {
+        const blob = await (await fetch(`data:image/png;base64,${b64}`)).blob();
+        const bmp = await createImageBitmap(blob);
+        const c = new OffscreenCanvas(bmp.width, bmp.height);
+        const g = c.getContext('2d');
+        g.drawImage(bmp, 0, 0);
+        return g.getImageData(0, 0, bmp.width, bmp.height);
+      };
+      const A = await load(a);
+      const B = b ? await load(b) : null;
+      const x0 = Math.floor(A.width * 0.3);
+      const x1 = Math.floor(A.width * 0.7);
+      const y0 = Math.floor(A.height * 0.3);
+      const y1 = Math.floor(A.height * 0.7);
+      let total = 0;
+      let fg = 0;
+      let diff = 0;
+      for (let y = y0; y < y1; y++) {
+        for (let x = x0; x < x1; x++) {
+          const i = 4 * (y * A.width + x);
+          total++;
+          const d = Math.abs(A.data[i] - bg[0]) + Math.abs(A.data[i + 1] - bg[1]) + Math.abs(A.data[i + 2] - bg[2]);
+          if (d > 30) fg++;
+          if (B) {
+            const e =
+              Math.abs(A.data[i] - B.data[i]) + Math.abs(A.data[i + 1] - B.data[i + 1]) + Math.abs(A.data[i + 2] - B.data[i + 2]);
+            if (e > 0) diff++;
+          }
+        }
+      }
+      return { foreground: fg / total, changed: diff / total };
+    },
+    { a, b, bg: BACKGROUND },
+  );
+}
+
+/** Polls `cond` (a node-side condition) every 20 ms for up to 10 s. */
+async function until(cond) {
+  for (let i = 0; i < 500 && !cond(); i++) await new Promise((r) => setTimeout(r, 20));
+  assert.ok(cond(), `condition not met: ${cond}`);
+}
+
+const frames = () => page.evaluate(() => window.drapeClient.framesReceived);
+
+/** Waits until the client has received `n` more frames (no fixed sleeps). */
+async function waitFrames(n) {
+  const start = await frames();
+  await page.waitForFunction((target) => window.drapeClient.framesReceived >= target, start + n, { timeout: 30_000 });
+}
+
+before(async () => {
+  const s = await startServer('127.0.0.1:0');
+  server = s.child;
+  base = s.url;
+  userDataDir = mkdtempSync(path.join(tmpdir(), 'drape-chromium-'));
+  // A fresh profile each run (playwright passes it as --user-data-dir).
+  browser = await chromium.launchPersistentContext(userDataDir, {
+    executablePath: CHROMIUM,
+    viewport: { width: 1024, height: 700 },
+    headless: true,
+    args: [
+      '--headless',
+      '--no-sandbox',
+      '--disable-gpu',
+      '--enable-unsafe-swiftshader',
+      '--disable-quic',
+      '--no-first-run',
+      '--disable-background-networking',
+      '--disable-component-update',
+      '--disable-sync',
+    ],
+  });
+  page = browser.pages()[0] || (await browser.newPage());
+  page.on('console', (m) => {
+    if (m.type() === 'error') consoleErrors.push(m.text());
+  });
+  page.on('pageerror', (e) => consoleErrors.push(`pageerror: ${e.message}`));
+});
+
+after(async () => {
+  if (browser) await browser.close();
+  if (server) await stopServer(server);
+  if (userDataDir) rmSync(userDataDir, { recursive: true, force: true });
+});
+
+test('the page loads without console errors and frames arrive', async () => {
+  const r = await page.goto(base);
+  assert.equal(r.status(), 200);
+  await waitFrames(5);
+  const st = await page.evaluate(() => ({ ...window.drapeClient }));
+  assert.equal(st.connected, true);
+  assert.equal(st.sceneName, 'drum');
+  assert.equal(st.nVerts, (await api('GET', '/scene')).body.n_verts);
+  assert.deepEqual(consoleErrors, []);
+});
+
+test('the canvas shows the cloth in its centre', async () => {
+  const m = await measure(await shot());
+  assert.ok(m.foreground > 0.5, `only ${(100 * m.foreground).toFixed(1)} % of the centre is not background`);
+});
+
+test('the mesh moves between two screenshots', async () => {
+  const step0 = await page.evaluate(() => window.drapeClient.lastStep);
+  const a = await shot();
+  await waitFrames(10);
+  const b = await shot();
+  const step1 = await page.evaluate(() => window.drapeClient.lastStep);
+  assert.ok(step1 > step0, `step did not advance (${step0} -> ${step1})`);
+  const m = await measure(a, b);
+  assert.ok(m.changed > 0.01, `only ${(100 * m.changed).toFixed(2)} % of the centre changed`);
+});
+
+test('changing k in the panel reaches the server', async () => {
+  const k = page.locator('#num-k');
+  await k.fill('2000');
+  await k.dispatchEvent('change');
+  await page.waitForFunction(() => window.drapeClient.params && window.drapeClient.params.k === 2000);
+  const p = await api('GET', '/params');
+  assert.equal(p.body.k, 2000);
+  assert.equal(await page.locator('#error').isHidden(), true);
+  assert.deepEqual(consoleErrors, []);
+});
+
+test('an invalid value shows the server message', async () => {
+  const dt = page.locator('#num-dt');
+  await dt.fill('1');
+  await dt.dispatchEvent('change');
+  const err = page.locator('#error');
+  await err.waitFor({ state: 'visible' });
+  // The same request straight to the server gives the same words.
+  const direct = await api('PATCH', '/params', { dt: 1 });
+  assert.equal(direct.status, 422);
+  assert.match(direct.body.error, /stability limit/);
+  assert.equal(await err.textContent(), direct.body.error);
+  assert.equal(await page.locator('.field-error[data-field="dt"]').textContent(), direct.body.error);
+  // The server kept running with its old step.
+  assert.ok((await api('GET', '/params')).body.dt < 0.01);
+  // Chromium logs the refused request itself (the event may trail the DOM
+  // update); nothing else may be logged.
+  await until(() => consoleErrors.some((e) => /status of 422/.test(e)));
+  const unexpected = consoleErrors.filter((e) => !/status of 422/.test(e));
+  assert.deepEqual(unexpected, []);
+  consoleErrors.length = 0;
+});
+
+test('pause stops the motion, step moves it by one frame', async () => {
+  await page.locator('#btn-pause').click();
+  await page.waitForFunction(() => window.drapeClient.stats && window.drapeClient.stats.running === false);
+  const stats = await api('GET', '/stats');
+  assert.equal(stats.body.running, false);
+  await page.waitForFunction((s) => window.drapeClient.lastStep === s, stats.body.steps);
+  const a = await shot();
+  // Paused: there is no event to wait for, so give the stream time to
+  // (wrongly) deliver something.
+  await page.waitForTimeout(600);
+  const b = await shot();
+  assert.equal(await page.evaluate(() => window.drapeClient.lastStep), stats.body.steps);
+  assert.equal((await measure(a, b)).changed, 0);
+
+  await page.locator('#btn-step').click();
+  await page.waitForFunction((s) => window.drapeClient.lastStep > s, stats.body.steps);
+  const after = (await api('GET', '/stats')).body;
+  assert.equal(after.running, false);
+  assert.ok(after.steps > stats.body.steps);
+});
+
+test('the W key and the button toggle wireframe', async () => {
+  await page.locator('#scene-canvas').click();
+  const solid = await shot();
+  await page.keyboard.press('w');
+  assert.equal(await page.evaluate(() => window.drapeClient.wireframe), true);
+  await page.waitForFunction(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(() => r(true)))));
+  const wire = await shot();
+  assert.ok((await measure(solid, wire)).changed > 0.05);
+  await page.locator('#btn-wire').click();
+  assert.equal(await page.evaluate(() => window.drapeClient.wireframe), false);
+});
+
+test('screenshot for the README', async () => {
+  await page.locator('#btn-play').click();
+  await waitFrames(30);
+  mkdirSync(path.join(repo, 'docs'), { recursive: true });
+  writeFileSync(path.join(repo, 'docs', 'screenshot.png'), await page.screenshot());
+});
+
+test('the client reconnects after the server restarts', async () => {
+  const addr = new URL(base).host;
+  await stopServer(server);
+  await page.waitForFunction(() => window.drapeClient.connected === false, null, { timeout: 10_000 });
+  const s = await startServer(addr);
+  server = s.child;
+  await page.waitForFunction(() => window.drapeClient.connected === true, null, { timeout: 30_000 });
+  await waitFrames(5);
+  // The new server starts from its scene file again: k is back to 1000.
+  await page.waitForFunction(() => window.drapeClient.params && window.drapeClient.params.k === 1000);
+  const unexpected = consoleErrors.filter((e) => !/WebSocket connection|ERR_CONNECTION_REFUSED/.test(e));
+  assert.deepEqual(unexpected, []);
+});
