@@ -52,6 +52,9 @@ pub struct SceneFile {
     /// a non-null value is refused with a clear error.
     #[serde(default)]
     pub fluid: Option<serde_json::Value>,
+    /// 1-D spring chains attached to surface vertices (suspension lines).
+    #[serde(default)]
+    pub lines: Vec<LinesFile>,
     #[serde(default)]
     pub probes: Vec<ProbeFile>,
     #[serde(default)]
@@ -302,6 +305,31 @@ pub struct ProbeFile {
     pub name: Option<String>,
 }
 
+/// A bundle of straight spring chains from surface vertices to one shared
+/// end vertex at `to` (a payload), each of `segments` springs. `from` is a
+/// list of vertex indices or `"boundary"`; `mass_scale` multiplies the end
+/// vertex's mass (a heavy payload).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinesFile {
+    pub from: LineFrom,
+    pub to: [f64; 3],
+    pub segments: usize,
+    #[serde(default)]
+    pub end_mass_scale: Option<f64>,
+    /// Damping multiplier of the line vertices (the paper: κ = 0.01 on lines
+    /// against 0.001 on the canopy, i.e. 10).
+    #[serde(default)]
+    pub kappa_scale: Option<f64>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(untagged)]
+pub enum LineFrom {
+    Vertices(Vec<i64>),
+    Named(String),
+}
+
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct OutputFile {
@@ -373,6 +401,10 @@ pub struct Scene {
     pub scheme: Scheme,
     pub dt: DtChoice,
     pub collision: Option<CollisionSpec>,
+    /// Per-vertex mass multipliers (1 except line ends with a payload).
+    pub mass_scale: Vec<f64>,
+    /// Per-vertex damping multipliers (lines may differ from the canopy).
+    pub kappa_scale: Vec<f64>,
     pub probes: Vec<Probe>,
     /// Simulated duration of a headless run, s.
     pub duration: f64,
@@ -641,7 +673,79 @@ fn validate(raw: SceneFile, file: &str, base: &Path) -> Result<Scene, SceneError
     if raw.name.trim().is_empty() {
         return Err(ctx.err("name", "must not be empty"));
     }
-    let (mesh, plane) = build_mesh(&ctx, &raw.mesh, base)?;
+    let (mut mesh, plane) = build_mesh(&ctx, &raw.mesh, base)?;
+    let n_surface = mesh.n_verts();
+    let mut mass_scale = Vec::new();
+    let mut kappa_scale = Vec::new();
+    for (li, l) in raw.lines.iter().enumerate() {
+        let field = format!("lines[{li}]");
+        let from: Vec<u32> = match &l.from {
+            LineFrom::Named(s) if s == "boundary" => mesh.boundary_vertices(),
+            LineFrom::Named(s) => {
+                return Err(ctx.err(
+                    format!("{field}.from"),
+                    format!("expected vertex indices or \"boundary\", got \"{s}\""),
+                ));
+            }
+            LineFrom::Vertices(v) => {
+                let mut out = Vec::new();
+                for (j, &i) in v.iter().enumerate() {
+                    if i < 0 || i as usize >= n_surface {
+                        return Err(ctx.err(
+                            format!("{field}.from[{j}]"),
+                            format!("vertex {i} does not exist (surface has {n_surface} vertices)"),
+                        ));
+                    }
+                    out.push(i as u32);
+                }
+                out
+            }
+        };
+        if from.is_empty() {
+            return Err(ctx.err(format!("{field}.from"), "names no vertex"));
+        }
+        if l.segments < 1 || l.segments > 10_000 {
+            return Err(ctx.err(format!("{field}.segments"), "must be between 1 and 10000"));
+        }
+        let to = ctx.finite3(&format!("{field}.to"), l.to)?;
+        let end_scale = match l.end_mass_scale {
+            Some(v) => ctx.positive(&format!("{field}.end_mass_scale"), v)?,
+            None => 1.0,
+        };
+        let ks = match l.kappa_scale {
+            Some(v) => ctx.non_negative(&format!("{field}.kappa_scale"), v)?,
+            None => 1.0,
+        };
+        // The shared end vertex.
+        let end = mesh.n_verts() as u32;
+        mesh.positions.extend_from_slice(&to);
+        mass_scale.resize(mesh.n_verts(), 1.0);
+        kappa_scale.resize(mesh.n_verts(), 1.0);
+        mass_scale[end as usize] = end_scale;
+        kappa_scale[end as usize] = ks;
+        for &f in &from {
+            let a = mesh.pos(f as usize);
+            let mut verts = vec![f];
+            for sidx in 1..l.segments {
+                let t = sidx as f64 / l.segments as f64;
+                let v = mesh.n_verts() as u32;
+                for c in 0..3 {
+                    mesh.positions.push(a[c] + t * (to[c] - a[c]));
+                }
+                mass_scale.push(1.0);
+                kappa_scale.push(ks);
+                verts.push(v);
+            }
+            verts.push(end);
+            mesh.curves.push(mesh::Curve { verts });
+        }
+    }
+    if !raw.lines.is_empty() {
+        mesh.validate()
+            .map_err(|e| ctx.err(format!("lines: {}", e.field), e.reason))?;
+    }
+    mass_scale.resize(mesh.n_verts(), 1.0);
+    kappa_scale.resize(mesh.n_verts(), 1.0);
     let mat = &raw.material;
     let model = SpringModel::from_name(&mat.model).ok_or_else(|| {
         ctx.err(
@@ -978,6 +1082,8 @@ fn validate(raw: SceneFile, file: &str, base: &Path) -> Result<Scene, SceneError
         scheme,
         dt,
         collision,
+        mass_scale,
+        kappa_scale,
         probes,
         duration,
         fps,
@@ -1087,6 +1193,14 @@ pub fn build(scene: &Scene) -> Built {
         params,
         scene.mesh.positions.clone(),
     );
+    if scene
+        .mass_scale
+        .iter()
+        .chain(&scene.kappa_scale)
+        .any(|&v| v != 1.0)
+    {
+        world.set_scales(scene.mass_scale.clone(), scene.kappa_scale.clone());
+    }
     let mut relax_residual = None;
     if let Relax::On { tolerance, max_iters } = &scene.relax {
         let tol = tolerance.unwrap_or(1e-9 * scene.k * world.topo.mean_rest_len.max(1e-12));

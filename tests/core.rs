@@ -475,3 +475,37 @@ fn the_guard_keeps_the_last_good_state() {
     s.reset();
     assert!(s.world.stable);
 }
+
+#[test]
+fn suspension_lines_attach_to_the_surface_and_share_a_heavy_payload() {
+    let mut s = session(
+        r#"{"name": "lines", "mesh": {"kind": "disk", "radius": 0.5, "rings": 4},
+            "material": {"k": 500, "m": 0.01, "kappa": 1.0},
+            "pin": {"vertices": [0]},
+            "lines": [{"from": "boundary", "to": [0, 0, -1], "segments": 5, "end_mass_scale": 50, "kappa_scale": 10}],
+            "drive": {"gravity": [0, 0, -9.81]},
+            "integrator": {"scheme": "rk4", "dt": "auto"}}"#,
+    );
+    let n_surface = 1 + 6 + 12 + 18 + 24;
+    let w = &s.world;
+    assert_eq!(w.topo.mesh.curves.len(), 24);
+    assert_eq!(w.n_verts(), n_surface + 1 + 24 * 4);
+    let payload = n_surface;
+    assert!(
+        w.topo
+            .mesh
+            .curves
+            .iter()
+            .all(|c| *c.verts.last().unwrap() == payload as u32)
+    );
+    assert_eq!(w.topo.adjacency.valence(payload), 24);
+    assert_eq!(w.topo.mass_scale[payload], 50.0);
+    // Every line vertex is globally indexed after the surface and springs join them.
+    let springs = w.topo.springs.len();
+    assert_eq!(springs, w.topo.mesh.unique_edges().len());
+    let rep = s.step_n(2000);
+    assert!(rep.stable);
+    // The payload hangs below the canopy and the lines are in tension.
+    let z = s.world.state.x[3 * payload + 2];
+    assert!(z < -0.99, "payload at z = {z}");
+}
