@@ -8,9 +8,12 @@
 //! "Architecture".
 
 pub mod analysis;
+pub mod canopy;
 pub mod collide;
 pub mod drive;
+pub mod fluid;
 pub mod frame;
+pub mod ib;
 pub mod integrate;
 pub mod measure;
 pub mod mesh;

@@ -1,0 +1,88 @@
+//! Cost per fluid step at 32³, 64³ and 96³ cells (issue 7): a 3.2 m wind
+//! tunnel blowing 5 m/s past the rigidly held cross canopy (1.27 m, so the
+//! pressure solve has real work every step), with and without the immersed
+//! boundary exchange. Plain timing (`harness = false`): a few steps per size
+//! after warm-up, median wall time. Run: `cargo bench --bench fluid`;
+//! `DRAPE_BENCH_SIZES=32,64` limits the sizes.
+
+use drape::canopy::CrossCanopy;
+use drape::fluid::{Fluid, FluidParams};
+use drape::ib::{IbCoupler, IbParams, Surface, lumped_areas};
+use std::time::Instant;
+
+fn main() {
+    let sizes: Vec<usize> = std::env::var("DRAPE_BENCH_SIZES")
+        .ok()
+        .map(|s| s.split(',').filter_map(|x| x.trim().parse().ok()).collect())
+        .unwrap_or_else(|| vec![32, 64, 96]);
+    let chute = CrossCanopy::default().build().expect("cross canopy");
+    let n = chute.mesh.n_verts();
+    let pos = chute.mesh.positions.clone();
+    let normals = chute.mesh.vertex_normals(&pos);
+    let mut areas = vec![0.0; n];
+    lumped_areas(&chute.mesh, &pos, &mut areas);
+    let verts: Vec<u32> = (0..chute.canopy_verts as u32).collect();
+    let inv_mass = vec![0.0; n];
+    println!(
+        "threads {}, canopy points {}",
+        rayon::current_num_threads(),
+        verts.len()
+    );
+    println!("cells | h (m) | ms/step fluid | ms exchange | pressure CG iters | viscous CG iters");
+    for &c in &sizes {
+        let params = FluidParams {
+            cells: [c, c, c],
+            cell_size: 3.2 / c as f64,
+            ..FluidParams::default()
+        };
+        let mut fluid = Fluid::new(params).expect("fluid");
+        let mut ib = IbCoupler::new(IbParams::default()).expect("ib");
+        let mut vel = vec![0.0; 3 * n];
+        let mut impulse = vec![0.0; 3 * n];
+        let mut jump = vec![0.0; n];
+        let steps = match c {
+            0..=40 => 8,
+            41..=70 => 4,
+            _ => 3,
+        };
+        let (mut fluid_ms, mut ib_ms, mut p_iters, mut v_iters) = (vec![], vec![], 0, 0);
+        for s in 0..steps + 2 {
+            let dt = fluid.stable_dt();
+            let t0 = Instant::now();
+            let vi = fluid.advance_momentum(dt).expect("dt");
+            let t1 = Instant::now();
+            let surf = Surface {
+                positions: &pos,
+                velocities: &mut vel,
+                inv_mass: &inv_mass,
+                normals: &normals,
+                areas: &areas,
+                verts: &verts,
+            };
+            ib.exchange(&mut fluid, dt, surf, &mut impulse, &mut jump)
+                .expect("exchange");
+            vel.fill(0.0);
+            let t2 = Instant::now();
+            let r = fluid.project(dt).expect("dt");
+            let t3 = Instant::now();
+            if s >= 2 {
+                fluid_ms.push(((t1 - t0) + (t3 - t2)).as_secs_f64() * 1e3);
+                ib_ms.push((t2 - t1).as_secs_f64() * 1e3);
+                p_iters += r.pressure_iters;
+                v_iters += vi;
+            }
+        }
+        let median = |v: &mut Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        println!(
+            "{c}³ | {:.4} | {:.1} | {:.1} | {:.0} | {:.0}",
+            3.2 / c as f64,
+            median(&mut fluid_ms),
+            median(&mut ib_ms),
+            p_iters as f64 / steps as f64,
+            v_iters as f64 / steps as f64
+        );
+    }
+}

@@ -1,0 +1,683 @@
+//! Fluid solver, immersed-boundary coupling and parachute geometry (issue 7).
+
+use drape::canopy::{CircularCanopy, CrossCanopy, Parachute};
+use drape::fluid::{Boundary, FACE_NAMES, Fluid, FluidParams, ViscosityScheme, X_LO, Y_HI, Y_LO, Z_HI, Z_LO};
+use drape::ib::{IbCoupler, IbParams, Surface, lumped_areas};
+use drape::mesh::{self, Adjacency, Mesh};
+
+/// Deterministic pseudo-random numbers in [0, 1) (a 64-bit LCG).
+struct Lcg(u64);
+impl Lcg {
+    fn next(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// A flat disk of `radius` centred at `centre`, normal along +x (its own +z).
+fn disk_surface(radius: f64, rings: usize, centre: [f64; 3]) -> (Mesh, Vec<f64>) {
+    let m = mesh::disk(radius, rings).unwrap();
+    let mut p = m.positions.clone();
+    for v in p.chunks_exact_mut(3) {
+        let (x, y, z) = (v[0], v[1], v[2]);
+        // (x, y, z) → (z, x, y): the disk's normal +z becomes +x.
+        v[0] = centre[0] + z;
+        v[1] = centre[1] + x;
+        v[2] = centre[2] + y;
+    }
+    (m, p)
+}
+
+struct Coupled {
+    pos: Vec<f64>,
+    vel: Vec<f64>,
+    inv_mass: Vec<f64>,
+    normals: Vec<[f64; 3]>,
+    areas: Vec<f64>,
+    verts: Vec<u32>,
+    impulse: Vec<f64>,
+    jump: Vec<f64>,
+}
+
+impl Coupled {
+    fn new(mesh: Mesh, pos: Vec<f64>, inv_mass: f64) -> Self {
+        let n = mesh.n_verts();
+        let normals = mesh.vertex_normals(&pos);
+        let mut areas = vec![0.0; n];
+        lumped_areas(&mesh, &pos, &mut areas);
+        Self {
+            pos,
+            vel: vec![0.0; 3 * n],
+            inv_mass: vec![inv_mass; n],
+            normals,
+            areas,
+            verts: (0..n as u32).collect(),
+            impulse: vec![0.0; 3 * n],
+            jump: vec![0.0; n],
+        }
+    }
+
+    fn exchange(&mut self, ib: &mut IbCoupler, fluid: &mut Fluid, dt: f64) -> drape::ib::ExchangeReport {
+        let surf = Surface {
+            positions: &self.pos,
+            velocities: &mut self.vel,
+            inv_mass: &self.inv_mass,
+            normals: &self.normals,
+            areas: &self.areas,
+            verts: &self.verts,
+        };
+        ib.exchange(fluid, dt, surf, &mut self.impulse, &mut self.jump)
+            .unwrap()
+    }
+}
+
+fn tunnel(cells: [usize; 3], h: f64, u: f64, nu: f64, sides: Boundary) -> FluidParams {
+    FluidParams {
+        cells,
+        cell_size: h,
+        origin: [0.0; 3],
+        kinematic_viscosity: nu,
+        faces: [
+            Boundary::Inflow([u, 0.0, 0.0]),
+            Boundary::Outflow,
+            sides,
+            sides,
+            sides,
+            sides,
+        ],
+        initial_velocity: [u, 0.0, 0.0],
+        ..FluidParams::default()
+    }
+}
+
+// ---------------------------------------------------------------- projection
+
+#[test]
+fn projected_velocity_is_divergence_free_at_every_step() {
+    let mut walls = tunnel([12, 10, 8], 0.1, 1.0, 1e-3, Boundary::Wall);
+    walls.faces[Z_LO] = Boundary::Slip;
+    walls.faces[Z_HI] = Boundary::Slip;
+    let closed = FluidParams {
+        faces: [Boundary::Wall; 6],
+        initial_velocity: [0.0; 3],
+        ..walls.clone()
+    };
+    let explicit = FluidParams {
+        viscosity_scheme: ViscosityScheme::Explicit,
+        pressure_tol: 1e-9,
+        ..walls.clone()
+    };
+    for (name, params) in [("tunnel", walls), ("closed box", closed), ("explicit", explicit)] {
+        let mut fluid = Fluid::new(params).unwrap();
+        // A swirling, strongly divergent start so the first projection has work.
+        fluid.set_velocity(|c, x| (3.0 * x[0] + c as f64).sin() * (5.0 * x[1]).cos() + (4.0 * x[2]).sin());
+        // An immersed plate pushes divergence into every step.
+        let (m, p) = disk_surface(0.25, 4, [0.6, 0.5, 0.4]);
+        let mut body = Coupled::new(m, p, 0.0);
+        let mut ib = IbCoupler::new(IbParams::default()).unwrap();
+        for step in 0..8 {
+            let dt = fluid.stable_dt().min(0.05);
+            fluid.advance_momentum(dt).unwrap();
+            body.exchange(&mut ib, &mut fluid, dt);
+            let r = fluid.project(dt).unwrap();
+            assert!(r.pressure_converged, "{name} step {step}: {r:?}");
+            assert!(!r.non_finite, "{name} step {step}");
+            assert!(
+                r.div_before > 1e-3,
+                "{name} step {step}: nothing to project ({r:?})"
+            );
+            // Recomputed from the field, not taken from the solver.
+            let div = fluid.max_divergence();
+            assert!(
+                div <= r.div_tolerance * (1.0 + 1e-6) + 1e-13,
+                "{name} step {step}: max|div u| = {div:e} > tol {:e}",
+                r.div_tolerance
+            );
+            assert!(
+                div < 1e-5 * r.div_before,
+                "{name} step {step}: {div:e} vs {:e}",
+                r.div_before
+            );
+        }
+    }
+}
+
+#[test]
+fn rest_stays_at_rest_and_uniform_stream_is_preserved() {
+    let mut fluid = Fluid::new(tunnel([10, 6, 6], 0.1, 2.0, 1e-3, Boundary::Slip)).unwrap();
+    for _ in 0..5 {
+        let r = fluid.step(0.04).unwrap();
+        assert!(r.div_after < 1e-10, "{r:?}");
+    }
+    for c in 0..3 {
+        let want = if c == 0 { 2.0 } else { 0.0 };
+        let err = fluid
+            .velocity(c)
+            .iter()
+            .fold(0.0f64, |m, v| m.max((v - want).abs()));
+        assert!(err < 1e-10, "component {c}: deviation {err:e}");
+    }
+}
+
+// ---------------------------------------------------------------- Poiseuille
+
+/// Plane channel between no-slip walls y = 0 and y = H, uniform inflow U at
+/// x = 0, outflow at x = 3H, slip in z (one cell: 2-D flow). At Re = U H/ν = 1
+/// the entrance length is ≈ 0.6 H; at x = 2H the profile must be the
+/// Poiseuille parabola u = 6 U y (H − y)/H² of the same flux.
+#[test]
+fn channel_flow_develops_the_poiseuille_profile() {
+    let (h_chan, u_in, nu) = (1.0, 0.01, 0.01);
+    let ny = 16;
+    let h = h_chan / ny as f64;
+    let mut params = tunnel([3 * ny, ny, 1], h, u_in, nu, Boundary::Wall);
+    params.faces[Z_LO] = Boundary::Slip;
+    params.faces[Z_HI] = Boundary::Slip;
+    params.viscous_tol = 1e-10;
+    params.pressure_tol = 1e-10;
+    let mut fluid = Fluid::new(params).unwrap();
+    let dt = 2.0; // CFL 0.32; ν dt / h² = 5 (implicit viscosity).
+    let profile = |f: &Fluid| -> Vec<f64> {
+        let d = f.component_dims(0);
+        let i = 2 * ny; // x = 2H
+        (0..ny).map(|j| f.velocity(0)[i + d[0] * j]).collect()
+    };
+    let mut last = profile(&fluid);
+    let mut change = f64::INFINITY;
+    for _ in 0..80 {
+        let r = fluid.step(dt).unwrap();
+        assert!(r.pressure_converged && !r.non_finite, "{r:?}");
+        let now = profile(&fluid);
+        change = now
+            .iter()
+            .zip(&last)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        last = now;
+    }
+    let u_max = 1.5 * u_in;
+    assert!(change < 1e-4 * u_max, "not steady: last change {change:e}");
+    let mut worst = 0.0f64;
+    for (j, u) in last.iter().enumerate() {
+        let y = (j as f64 + 0.5) * h;
+        let exact = 6.0 * u_in * y * (h_chan - y) / (h_chan * h_chan);
+        worst = worst.max((u - exact).abs() / u_max);
+    }
+    assert!(worst < 0.02, "profile error {:.3} % of u_max", 100.0 * worst);
+}
+
+// ---------------------------------------------------------------- coupling
+
+#[test]
+fn momentum_exchange_is_equal_and_opposite() {
+    let mut params = tunnel([14, 12, 12], 0.1, 1.5, 1e-3, Boundary::Wall);
+    params.faces[Y_LO] = Boundary::Slip;
+    let mut fluid = Fluid::new(params).unwrap();
+    fluid.set_velocity(|c, x| 1.0 + (2.0 * x[1] + c as f64).sin() * (3.0 * x[2]).cos());
+    let mut rng = Lcg(7);
+    // A tilted, randomly moving sheet; one corner reaches out of the box and
+    // past a wall, where stencils are truncated and renormalised.
+    let sheet = mesh::grid(0.9, 0.8, 9, 8, mesh::Plane::Xy).unwrap();
+    let mut pos = sheet.positions.clone();
+    for v in pos.chunks_exact_mut(3) {
+        let (x, y) = (v[0], v[1]);
+        v[0] = 0.7 + 0.3 * y;
+        v[1] = 0.6 + x;
+        v[2] = 0.6 + 0.8 * y + 0.05 * x;
+    }
+    for permeability in [0.0, 0.05] {
+        let mut body = Coupled::new(sheet.clone(), pos.clone(), 0.0);
+        for (i, im) in body.inv_mass.iter_mut().enumerate() {
+            // Rigid points, light points and heavy ones.
+            *im = if i % 5 == 0 { 0.0 } else { 10.0 * rng.next() };
+        }
+        for v in &mut body.vel {
+            *v = 2.0 * rng.next() - 1.0;
+        }
+        let vel_before = body.vel.clone();
+        let mut ib = IbCoupler::new(IbParams {
+            permeability,
+            sweeps: 6,
+        })
+        .unwrap();
+        let before = fluid.momentum();
+        let rep = body.exchange(&mut ib, &mut fluid, 0.02);
+        let after = fluid.momentum();
+        assert!(rep.points_coupled > 50);
+        assert!(rep.max_slip_after < 0.5 * rep.max_slip_before, "{rep:?}");
+        let scale: f64 = body.impulse.iter().map(|j| j.abs()).sum();
+        assert!(scale > 1e-3, "no exchange happened");
+        for c in 0..3 {
+            let balance = rep.impulse_on_points[c] + (after[c] - before[c]);
+            assert!(
+                balance.abs() <= 1e-12 * scale.max(after[c].abs()),
+                "σ = {permeability}, component {c}: imbalance {balance:e} (scale {scale:e})"
+            );
+        }
+        // The points' momentum changed by exactly the impulse they received.
+        for v in 0..sheet.n_verts() {
+            for c in 0..3 {
+                let dv = body.vel[3 * v + c] - vel_before[3 * v + c];
+                let want = body.impulse[3 * v + c] * body.inv_mass[v];
+                assert!((dv - want).abs() < 1e-12, "vertex {v}: Δv {dv} vs J/m {want}");
+            }
+            // Impulse is normal: J × n = 0.
+            let (j, n) = (&body.impulse[3 * v..3 * v + 3], body.normals[v]);
+            let cross = [
+                j[1] * n[2] - j[2] * n[1],
+                j[2] * n[0] - j[0] * n[2],
+                j[0] * n[1] - j[1] * n[0],
+            ];
+            assert!(
+                cross.iter().all(|c| c.abs() < 1e-12),
+                "vertex {v}: impulse not normal"
+            );
+        }
+    }
+}
+
+#[test]
+fn spread_and_interpolate_are_adjoint_and_conservative() {
+    let fluid_params = tunnel([10, 9, 8], 0.1, 0.0, 1e-3, Boundary::Wall);
+    let mut fluid = Fluid::new(fluid_params).unwrap();
+    let mut rng = Lcg(3);
+    for _ in 0..20 {
+        let x = [rng.next(), 0.9 * rng.next(), 0.8 * rng.next()];
+        let j = [rng.next() - 0.5, rng.next() - 0.5, rng.next() - 0.5];
+        let before = fluid.momentum();
+        let given = fluid.spread_impulse(x, j);
+        let after = fluid.momentum();
+        for c in 0..3 {
+            assert_eq!(given[c], j[c], "point {x:?} inside the box must be reachable");
+            assert!((after[c] - before[c] - j[c]).abs() < 1e-14, "component {c}");
+        }
+    }
+    // A uniform field interpolates exactly (weights are a partition of unity).
+    let mut uniform = Fluid::new(tunnel([10, 9, 8], 0.1, 0.7, 1e-3, Boundary::Slip)).unwrap();
+    uniform.set_velocity(|c, _| [0.7, -0.2, 0.3][c]);
+    for _ in 0..20 {
+        let x = [rng.next(), 0.9 * rng.next(), 0.8 * rng.next()];
+        let u = uniform.interpolate_velocity(x);
+        for (c, want) in [0.7, -0.2, 0.3].into_iter().enumerate() {
+            // Fixed slip-wall nodes (0) are left out, so only interior nodes count.
+            assert!((u[c] - want).abs() < 1e-12, "at {x:?}: {u:?}");
+        }
+    }
+}
+
+/// Drag coefficient of a rigidly held flat disk of diameter `cells_per_d`
+/// cells facing a uniform stream at Reynolds number `re`, from the momentum
+/// it exchanges with the fluid: C_d = 2 F / (ρ U² π R²), F averaged over
+/// t ∈ [6, 12] D/U. Tunnel 4.5 D × 3 D × 3 D, slip side walls (blockage 8.7 %).
+fn disk_drag(cells_per_d: usize, re: f64) -> f64 {
+    let d = 1.0;
+    let h = d / cells_per_d as f64;
+    let u = 1.0;
+    let n_side = 3 * cells_per_d;
+    let cells = [9 * cells_per_d / 2, n_side, n_side];
+    let params = FluidParams {
+        cfl: 0.8,
+        ..tunnel(cells, h, u, u * d / re, Boundary::Slip)
+    };
+    let mut fluid = Fluid::new(params).unwrap();
+    let centre = [1.5 * d, 1.5 * d, 1.5 * d];
+    // Lagrangian spacing ≈ 0.7 h.
+    let rings = (cells_per_d as f64 * 0.75).ceil() as usize;
+    let (m, p) = disk_surface(d / 2.0, rings, centre);
+    let mut body = Coupled::new(m, p, 0.0);
+    let mut ib = IbCoupler::new(IbParams::default()).unwrap();
+    let area = std::f64::consts::PI * d * d / 4.0;
+    let rho = fluid.params().density;
+    let (mut t, mut impulse, mut window) = (0.0, 0.0, 0.0);
+    while t < 12.0 * d / u {
+        let dt = fluid.stable_dt();
+        fluid.advance_momentum(dt).unwrap();
+        let rep = body.exchange(&mut ib, &mut fluid, dt);
+        let r = fluid.project(dt).unwrap();
+        assert!(r.pressure_converged && !r.non_finite, "{r:?}");
+        t += dt;
+        if t > 6.0 * d / u {
+            impulse += rep.impulse_on_points[0];
+            window += dt;
+        }
+    }
+    2.0 * (impulse / window) / (rho * u * u * area)
+}
+
+/// Reference: Clift, Grace & Weber (1978), disk broadside-on:
+/// C_d = 64/(π Re) (1 + 0.138 Re^0.792) for 1.5 < Re < 133 (1.28 at Re = 100)
+/// and 1.17 above (Hoerner 1965: 1.17 for Re > 10³). Accepted band
+/// [1.0, 1.8] covers the reference from Re ≈ 50 (numerical viscosity of the
+/// semi-Lagrangian step lowers the effective Re) to Re > 10³ plus the 8.7 %
+/// blockage. It needs D = 16 h and more than the 30 s debug budget, so it is
+/// ignored by default: `cargo test --release --test fluid -- --ignored`.
+/// At D = 8 h (which would fit) the 4-point delta's 2 h-wide smearing of the
+/// rim nearly doubles the effective area and C_d comes out ≈ 4: not a
+/// meaningful check, so it is not asserted.
+#[test]
+#[ignore = "needs a release build: D = 16 h grid"]
+fn fixed_disk_drag_coefficient_is_in_the_literature_range() {
+    let re = 100.0;
+    let cd = disk_drag(16, re);
+    eprintln!("disk Re = {re}, D = 16 h: C_d = {cd:.3}");
+    assert!((1.0..=1.8).contains(&cd), "C_d = {cd:.3}");
+}
+
+// ---------------------------------------------------------------- errors
+
+#[test]
+fn bad_parameters_name_the_field() {
+    let base = FluidParams::default();
+    let cases: Vec<(FluidParams, &str)> = vec![
+        (
+            FluidParams {
+                cell_size: -1.0,
+                ..base.clone()
+            },
+            "cell_size",
+        ),
+        (
+            FluidParams {
+                cells: [4, 0, 4],
+                ..base.clone()
+            },
+            "cells",
+        ),
+        (
+            FluidParams {
+                density: f64::NAN,
+                ..base.clone()
+            },
+            "density",
+        ),
+        (
+            FluidParams {
+                kinematic_viscosity: -1e-5,
+                ..base.clone()
+            },
+            "kinematic_viscosity",
+        ),
+        (
+            FluidParams {
+                cells: [1 << 20, 1 << 20, 1 << 20],
+                ..base.clone()
+            },
+            "cells",
+        ),
+        (
+            FluidParams {
+                faces: [
+                    Boundary::Inflow([1.0, 0.0, 0.0]),
+                    Boundary::Wall,
+                    Boundary::Wall,
+                    Boundary::Wall,
+                    Boundary::Wall,
+                    Boundary::Wall,
+                ],
+                ..base.clone()
+            },
+            "faces",
+        ),
+        (
+            FluidParams {
+                faces: [
+                    Boundary::Inflow([f64::INFINITY, 0.0, 0.0]),
+                    Boundary::Outflow,
+                    Boundary::Wall,
+                    Boundary::Wall,
+                    Boundary::Wall,
+                    Boundary::Wall,
+                ],
+                ..base.clone()
+            },
+            "faces.x_lo",
+        ),
+        (
+            FluidParams {
+                pressure_tol: 0.0,
+                ..base.clone()
+            },
+            "pressure_tol",
+        ),
+    ];
+    for (p, field) in cases {
+        assert_eq!(Fluid::new(p).unwrap_err().field, field);
+    }
+    assert_eq!(FACE_NAMES[X_LO], "x_lo");
+    assert_eq!(FACE_NAMES[Y_HI], "y_hi");
+    let mut f = Fluid::new(tunnel([4, 4, 4], 0.1, 1.0, 1e-3, Boundary::Slip)).unwrap();
+    assert_eq!(f.step(f64::NAN).unwrap_err().field, "dt");
+    assert_eq!(f.step(0.0).unwrap_err().field, "dt");
+    assert!(
+        IbCoupler::new(IbParams {
+            permeability: -1.0,
+            sweeps: 4
+        })
+        .is_err()
+    );
+}
+
+// ---------------------------------------------------------------- canopies
+
+fn check_lines(chute: &Parachute, n_lines: usize, length: f64, positions: &[f64], tol: f64) {
+    let m = &chute.mesh;
+    assert_eq!(chute.lines.len(), n_lines);
+    assert_eq!(chute.attachments.len(), n_lines);
+    let boundary = m.boundary_vertices();
+    for (l, &ci) in chute.lines.iter().enumerate() {
+        let verts = &m.curves[ci].verts;
+        assert_eq!(
+            verts[0], chute.attachments[l],
+            "line {l} starts at its attachment"
+        );
+        assert_eq!(
+            *verts.last().unwrap(),
+            chute.payload,
+            "line {l} ends at the payload"
+        );
+        assert!(
+            boundary.contains(&verts[0]),
+            "line {l} attaches to the canopy boundary"
+        );
+        assert!((verts[0] as usize) < chute.canopy_verts);
+        for &v in &verts[1..verts.len() - 1] {
+            assert!(
+                v as usize >= chute.canopy_verts,
+                "line vertices are not canopy vertices"
+            );
+        }
+        let len = chute.line_length_in(l, positions);
+        assert!(
+            (len - length).abs() <= tol * length,
+            "line {l}: length {len} vs {length}"
+        );
+    }
+    let mut distinct = chute.attachments.clone();
+    distinct.sort_unstable();
+    distinct.dedup();
+    assert_eq!(distinct.len(), n_lines, "one line per attachment");
+    let adj = Adjacency::from_edges(m.n_verts(), &m.unique_edges());
+    assert_eq!(adj.valence(chute.payload as usize), n_lines, "payload valence");
+}
+
+fn projected_area(mesh: &Mesh, positions: &[f64]) -> f64 {
+    mesh.triangles
+        .iter()
+        .map(|t| {
+            let p = |i: u32| (positions[3 * i as usize], positions[3 * i as usize + 1]);
+            let (a, b, c) = (p(t[0]), p(t[1]), p(t[2]));
+            0.5 * ((b.0 - a.0) * (c.1 - a.1) - (c.0 - a.0) * (b.1 - a.1))
+        })
+        .sum::<f64>()
+        .abs()
+}
+
+fn min_vertex_distance(positions: &[f64]) -> f64 {
+    let n = positions.len() / 3;
+    let mut best = f64::INFINITY;
+    for i in 0..n {
+        for j in i + 1..n {
+            let d2: f64 = (0..3)
+                .map(|k| (positions[3 * i + k] - positions[3 * j + k]).powi(2))
+                .sum();
+            best = best.min(d2);
+        }
+    }
+    best.sqrt()
+}
+
+#[test]
+fn g11_canopy_counts_lines_and_valence() {
+    for cap_height in [0.0, 0.3] {
+        let spec = CircularCanopy {
+            cap_height,
+            ..CircularCanopy::default()
+        };
+        let chute = spec.build().unwrap();
+        let m = &chute.mesh;
+        let around = spec.gores * spec.cells_per_gore;
+        assert_eq!(chute.canopy_verts, (spec.rings + 1) * around);
+        assert_eq!(m.triangles.len(), 2 * spec.rings * around);
+        assert_eq!(
+            m.n_verts(),
+            chute.canopy_verts + 1 + spec.gores * (spec.line_segments - 1)
+        );
+        // An annulus: V − E + F = 0.
+        let canopy_edges = m
+            .unique_edges()
+            .iter()
+            .filter(|e| (e[1] as usize) < chute.canopy_verts)
+            .count() as i64;
+        assert_eq!(
+            chute.canopy_verts as i64 - canopy_edges + m.triangles.len() as i64,
+            0
+        );
+        // Vent and rim are the boundary.
+        assert_eq!(m.boundary_vertices().len(), 2 * around);
+        check_lines(&chute, spec.gores, spec.line_length, &m.positions, 1e-12);
+        // Lines hang from the gore seams at the rim, every cells_per_gore-th vertex.
+        for (g, &a) in chute.attachments.iter().enumerate() {
+            assert_eq!(a as usize, spec.rings * around + g * spec.cells_per_gore);
+        }
+        // Canopy interior valence 6, the rim attachments 6 + 1 line; payload aside.
+        let adj = Adjacency::from_edges(m.n_verts(), &m.unique_edges());
+        let max_canopy = (0..chute.canopy_verts).map(|v| adj.valence(v)).max().unwrap();
+        assert_eq!(max_canopy, 6);
+        // The fabric arc radius is the constructed radius, flat or cap.
+        let normals = m.vertex_normals(&m.positions);
+        assert!(
+            normals[..chute.canopy_verts].iter().all(|n| n[2] > 0.0),
+            "normals point +z"
+        );
+        // Half-folded: same topology, half the footprint, lines at rest length.
+        let folded = spec.half_folded(&chute, 0.15).unwrap();
+        assert_eq!(folded.len(), m.positions.len());
+        let a0 = projected_area(m, &m.positions);
+        let a1 = {
+            // Footprint of the folded canopy = area of the upper-half disk.
+            let mut half = 0.0;
+            for t in &m.triangles {
+                let p = |i: u32| [folded[3 * i as usize], folded[3 * i as usize + 1]];
+                let c = [
+                    (p(t[0])[0] + p(t[1])[0] + p(t[2])[0]) / 3.0,
+                    (p(t[0])[1] + p(t[1])[1] + p(t[2])[1]) / 3.0,
+                ];
+                if c[1] >= 0.0 && folded[3 * t[0] as usize + 2] < 1e-9 {
+                    half += mesh::triangle_area(&folded, t);
+                }
+            }
+            half
+        };
+        assert!((a1 / a0 - 0.5).abs() < 0.1, "bottom layer {a1} of {a0}");
+        if cap_height == 0.0 {
+            // Rolling a flat sheet is an isometry away from the fold line.
+            for [i, j] in m.unique_edges() {
+                if (i as usize) < chute.canopy_verts && (j as usize) < chute.canopy_verts {
+                    let l0 = dist(&m.positions, i, j);
+                    let l1 = dist(&folded, i, j);
+                    assert!((l1 - l0).abs() < 0.05 * l0 + 1e-3, "edge {i}-{j}: {l0} → {l1}");
+                }
+            }
+        }
+        for (l, &len) in chute.line_lengths.iter().enumerate() {
+            let now = chute.line_length_in(l, &folded);
+            assert!((now - len).abs() < 0.01 * len, "folded line {l}: {now} vs {len}");
+        }
+        assert!(min_vertex_distance(&folded) > 1e-4);
+    }
+}
+
+fn dist(p: &[f64], i: u32, j: u32) -> f64 {
+    let (i, j) = (3 * i as usize, 3 * j as usize);
+    ((p[i] - p[j]).powi(2) + (p[i + 1] - p[j + 1]).powi(2) + (p[i + 2] - p[j + 2]).powi(2)).sqrt()
+}
+
+#[test]
+fn cross_parachute_has_twenty_lines_of_1_27_m() {
+    let spec = CrossCanopy::default();
+    let chute = spec.build().unwrap();
+    let m = &chute.mesh;
+    let cross = mesh::cross(spec.span, spec.arm_width, spec.cells).unwrap();
+    assert_eq!(chute.canopy_verts, cross.n_verts());
+    assert_eq!(m.triangles, cross.triangles);
+    assert_eq!(m.n_verts(), cross.n_verts() + 1 + 20 * (spec.line_segments - 1));
+    check_lines(&chute, 20, 1.27, &m.positions, 1e-9);
+    // Five attachments on each arm tip, spanning the tip edge.
+    let half = spec.span / 2.0;
+    for arm in 0..4 {
+        let tips = &chute.attachments[5 * arm..5 * arm + 5];
+        for &a in tips {
+            let p = m.pos(a as usize);
+            assert!(
+                (p[0].abs().max(p[1].abs()) - half).abs() < 1e-9,
+                "vertex {a} at {p:?}"
+            );
+        }
+    }
+    // The payload is straight below the centre.
+    let pl = m.pos(chute.payload as usize);
+    assert!(pl[0].abs() < 1e-12 && pl[1].abs() < 1e-12 && pl[2] < -1.0);
+    let adj = Adjacency::from_edges(m.n_verts(), &m.unique_edges());
+    assert!(adj.max_valence() == 20);
+    let canopy_max = (0..chute.canopy_verts).map(|v| adj.valence(v)).max().unwrap();
+    assert!(canopy_max <= 7, "canopy valence {canopy_max}");
+    // Folded: the arms hang down, the footprint shrinks, lengths stay.
+    let folded = spec.folded(&chute, 1.2).unwrap();
+    let a0 = projected_area(m, &m.positions);
+    let a1 = projected_area(m, &folded);
+    assert!(a1 < 0.5 * a0, "projected area {a1} of {a0}");
+    for [i, j] in m.unique_edges() {
+        if (j as usize) < chute.canopy_verts {
+            let (l0, l1) = (dist(&m.positions, i, j), dist(&folded, i, j));
+            assert!((l1 - l0).abs() < 0.2 * l0, "edge {i}-{j}: {l0} → {l1}");
+        }
+    }
+    for (l, &len) in chute.line_lengths.iter().enumerate() {
+        let now = chute.line_length_in(l, &folded);
+        assert!((now - len).abs() < 0.01 * len, "folded line {l}: {now} vs {len}");
+    }
+    assert!(min_vertex_distance(&folded) > 1e-4);
+    assert_eq!(
+        CrossCanopy {
+            lines_per_arm: 50,
+            ..spec.clone()
+        }
+        .build()
+        .unwrap_err()
+        .field,
+        "lines_per_arm"
+    );
+    assert_eq!(
+        CrossCanopy {
+            line_length: 0.5,
+            ..spec
+        }
+        .build()
+        .unwrap_err()
+        .field,
+        "line_length"
+    );
+}
