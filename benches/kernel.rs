@@ -1,1 +1,151 @@
-fn main() {}
+//! Force-kernel and step benchmarks (README "Performance", docs/analysis.md).
+//!
+//! `cargo bench --bench kernel` reports, as criterion throughput, spring
+//! evaluations per second (springs × force evaluations per step):
+//! - `rk4_step/{n}x{n}/{threads}t`: one RK4 Model-II step of the n×n-vertex
+//!   square drum (boundary pinned), n = 32, 64, 128, 256, on 1 and 2 threads;
+//! - `force_kernel/...`: the parallel gather kernel against the serial
+//!   scatter loop `model::accumulate_forces` on the same 128×128 state;
+//! - `drum_step/...`: the drum scene stepped bare, through a `Session` (the
+//!   path with collision support compiled in, scene without obstacles), and
+//!   with an obstacle that is never touched, to show what the stage costs.
+//!
+//! Filter with e.g. `cargo bench --bench kernel -- rk4_step`.
+
+use std::time::Duration;
+
+use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+
+use drape::model;
+use drape::scene::{self, Built};
+use drape::session::Session;
+
+fn square_drum_json(n: usize) -> String {
+    format!(
+        r#"{{"name": "square_drum_{n}", "mesh": {{"kind": "grid", "size": [1.0, 1.0], "cells": [{c}, {c}]}},
+            "material": {{"model": "fabric", "k": 1000, "m": 0.625, "kappa": 0.0}},
+            "pin": {{"boundary": true}},
+            "initial": {{"perturb": {{"kind": "sine_bump", "amplitude": 0.05}}}},
+            "integrator": {{"scheme": "rk4", "dt": "auto", "omega_dt": 0.1}}, "duration": 1.0}}"#,
+        c = n - 1
+    )
+}
+
+fn build_square(n: usize) -> Built {
+    let scene = scene::parse_str(&square_drum_json(n), "bench", std::path::Path::new("."))
+        .expect("bench scene is valid");
+    scene::build(&scene)
+}
+
+fn pool(threads: usize) -> rayon::ThreadPool {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("thread pool")
+}
+
+fn rk4_step(c: &mut Criterion) {
+    let mut g = c.benchmark_group("rk4_step");
+    g.sample_size(10)
+        .warm_up_time(Duration::from_millis(500))
+        .measurement_time(Duration::from_secs(2));
+    for n in [32usize, 64, 128, 256] {
+        for threads in [1usize, 2] {
+            let Built {
+                mut world,
+                mut stepper,
+                ..
+            } = build_square(n);
+            g.throughput(Throughput::Elements(4 * world.topo.springs.len() as u64));
+            let p = pool(threads);
+            g.bench_with_input(
+                BenchmarkId::new(format!("{n}x{n}"), format!("{threads}t")),
+                &threads,
+                |b, _| {
+                    p.install(|| {
+                        b.iter(|| {
+                            let r = stepper.step(&mut world);
+                            assert!(r.stable);
+                        })
+                    })
+                },
+            );
+        }
+    }
+    g.finish();
+}
+
+fn force_kernel(c: &mut Criterion) {
+    let mut g = c.benchmark_group("force_kernel");
+    g.sample_size(10)
+        .warm_up_time(Duration::from_millis(500))
+        .measurement_time(Duration::from_secs(2));
+    let Built { world, .. } = build_square(128);
+    let topo = &world.topo;
+    let (k, x) = (world.params.k / world.params.m, world.state.x.clone());
+    let mut out = vec![0.0; x.len()];
+    g.throughput(Throughput::Elements(topo.springs.len() as u64));
+    g.bench_function("128x128/serial_scatter", |b| {
+        b.iter(|| model::accumulate_forces(model::SpringModel::Fabric, k, &topo.springs, &x, &mut out))
+    });
+    for threads in [1usize, 2] {
+        let p = pool(threads);
+        g.bench_function(format!("128x128/gather_{threads}t"), |b| {
+            p.install(|| {
+                b.iter(|| {
+                    model::accumulate_accel(
+                        model::SpringModel::Fabric,
+                        k,
+                        &topo.springs,
+                        &topo.adjacency,
+                        &topo.is_fixed,
+                        None,
+                        &x,
+                        &mut out,
+                    )
+                })
+            })
+        });
+    }
+    g.finish();
+}
+
+fn drum_step(c: &mut Criterion) {
+    let mut g = c.benchmark_group("drum_step");
+    g.sample_size(10)
+        .warm_up_time(Duration::from_millis(500))
+        .measurement_time(Duration::from_secs(2));
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/drum.json");
+    let drum = scene::load(&path).expect("scenes/drum.json");
+    const STEPS: u64 = 10;
+    {
+        let Built {
+            mut world,
+            mut stepper,
+            ..
+        } = scene::build(&drum);
+        g.throughput(Throughput::Elements(4 * STEPS * world.topo.springs.len() as u64));
+        g.bench_function("bare_stepper", |b| b.iter(|| stepper.advance(&mut world, STEPS)));
+    }
+    let mut session = Session::new(drum.clone());
+    g.bench_function("session_no_obstacles", |b| b.iter(|| session.step_n(STEPS)));
+    // A ground plane far below the drum: the collision stage runs every step
+    // but never fires.
+    let mut with_plane = drum.clone();
+    let spec = drape::collide::CollisionFile {
+        obstacles: vec![drape::collide::ObstacleFile::Plane {
+            point: Some([0.0, 0.0, -10.0]),
+            normal: Some([0.0, 0.0, 1.0]),
+        }],
+        thickness: 0.005,
+        friction: 0.0,
+        restitution: 0.0,
+    };
+    with_plane.collision = Some(drape::collide::validate(&spec).expect("valid plane"));
+    let mut session = Session::new(with_plane);
+    g.bench_function("session_with_far_plane", |b| b.iter(|| session.step_n(STEPS)));
+    g.finish();
+}
+
+criterion_group!(benches, rk4_step, force_kernel, drum_step);
+criterion_main!(benches);

@@ -318,7 +318,10 @@ impl Integrator {
     }
 
     /// Classical RK4, with the weighted sum accumulated in the output buffers
-    /// as the stages go, so only one stage derivative is live at a time.
+    /// as the stages go, so only one stage derivative is live at a time. For
+    /// the identity velocity each stage's four vector updates are fused into
+    /// one pass, split over rayon in fixed blocks (elementwise, so the bits do
+    /// not depend on the thread count).
     fn rk4<D: Dynamics + ?Sized>(
         &mut self,
         sys: &mut D,
@@ -329,44 +332,29 @@ impl Integrator {
         xo: &mut [f64],
         vo: &mut [f64],
     ) -> StepInfo {
+        if sys.velocity_is_v() {
+            return self.rk4_identity(sys, t, dt, x, v, xo, vo);
+        }
         let n = self.n;
-        let identity = sys.velocity_is_v();
         // Stage 1: k1 = f(y); out = y + Δt/6 k1; yt = y + Δt/2 k1.
         sys.acceleration(t, x, v, &mut self.kv);
-        if identity {
-            for i in 0..n {
-                let kx = v[i];
-                xo[i] = x[i] + dt / 6.0 * kx;
-                self.xt[i] = x[i] + 0.5 * dt * kx;
-            }
-        } else {
-            sys.velocity(t, x, v, &mut self.kx);
-            for i in 0..n {
-                xo[i] = x[i] + dt / 6.0 * self.kx[i];
-                self.xt[i] = x[i] + 0.5 * dt * self.kx[i];
-            }
+        sys.velocity(t, x, v, &mut self.kx);
+        for i in 0..n {
+            xo[i] = x[i] + dt / 6.0 * self.kx[i];
+            self.xt[i] = x[i] + 0.5 * dt * self.kx[i];
         }
         for i in 0..n {
             vo[i] = v[i] + dt / 6.0 * self.kv[i];
             self.vt[i] = v[i] + 0.5 * dt * self.kv[i];
         }
         // Stages 2 and 3: weight 2/6 each; the next stage point is
-        // y + Δt/2 k2, then y + Δt k3. For the identity velocity k_x = vt is
-        // read before vt is overwritten.
+        // y + Δt/2 k2, then y + Δt k3.
         for next in [0.5, 1.0] {
             sys.acceleration(t + 0.5 * dt, &self.xt, &self.vt, &mut self.kv);
-            if identity {
-                for i in 0..n {
-                    let kx = self.vt[i];
-                    xo[i] += dt / 3.0 * kx;
-                    self.xt[i] = x[i] + next * dt * kx;
-                }
-            } else {
-                sys.velocity(t + 0.5 * dt, &self.xt, &self.vt, &mut self.kx);
-                for i in 0..n {
-                    xo[i] += dt / 3.0 * self.kx[i];
-                    self.xt[i] = x[i] + next * dt * self.kx[i];
-                }
+            sys.velocity(t + 0.5 * dt, &self.xt, &self.vt, &mut self.kx);
+            for i in 0..n {
+                xo[i] += dt / 3.0 * self.kx[i];
+                self.xt[i] = x[i] + next * dt * self.kx[i];
             }
             for i in 0..n {
                 vo[i] += dt / 3.0 * self.kv[i];
@@ -375,19 +363,68 @@ impl Integrator {
         }
         // Stage 4.
         sys.acceleration(t + dt, &self.xt, &self.vt, &mut self.kv);
-        if identity {
-            for i in 0..n {
-                xo[i] += dt / 6.0 * self.vt[i];
-            }
-        } else {
-            sys.velocity(t + dt, &self.xt, &self.vt, &mut self.kx);
-            for i in 0..n {
-                xo[i] += dt / 6.0 * self.kx[i];
-            }
+        sys.velocity(t + dt, &self.xt, &self.vt, &mut self.kx);
+        for i in 0..n {
+            xo[i] += dt / 6.0 * self.kx[i];
         }
         for i in 0..n {
             vo[i] += dt / 6.0 * self.kv[i];
         }
+        StepInfo {
+            evals: 4,
+            substeps: 1,
+            linear_iters: 0,
+        }
+    }
+
+    /// RK4 for dx/dt = v: k_x of a stage is the stage velocity itself.
+    fn rk4_identity<D: Dynamics + ?Sized>(
+        &mut self,
+        sys: &mut D,
+        t: f64,
+        dt: f64,
+        x: &[f64],
+        v: &[f64],
+        xo: &mut [f64],
+        vo: &mut [f64],
+    ) -> StepInfo {
+        let (h6, h3, h2) = (dt / 6.0, dt / 3.0, 0.5 * dt);
+        // Stage 1.
+        sys.acceleration(t, x, v, &mut self.kv);
+        let kv = &self.kv;
+        par_blocks4(xo, vo, &mut self.xt, &mut self.vt, |o, xo, vo, xt, vt| {
+            for l in 0..xo.len() {
+                let i = o + l;
+                xo[l] = x[i] + h6 * v[i];
+                xt[l] = x[i] + h2 * v[i];
+                vo[l] = v[i] + h6 * kv[i];
+                vt[l] = v[i] + h2 * kv[i];
+            }
+        });
+        // Stages 2 and 3; vt is read before it is overwritten.
+        for next in [0.5, 1.0] {
+            sys.acceleration(t + 0.5 * dt, &self.xt, &self.vt, &mut self.kv);
+            let (kv, hn) = (&self.kv, next * dt);
+            par_blocks4(xo, vo, &mut self.xt, &mut self.vt, |o, xo, vo, xt, vt| {
+                for l in 0..xo.len() {
+                    let i = o + l;
+                    let kx = vt[l];
+                    xo[l] += h3 * kx;
+                    xt[l] = x[i] + hn * kx;
+                    vo[l] += h3 * kv[i];
+                    vt[l] = v[i] + hn * kv[i];
+                }
+            });
+        }
+        // Stage 4.
+        sys.acceleration(t + dt, &self.xt, &self.vt, &mut self.kv);
+        let kv = &self.kv;
+        par_blocks4(xo, vo, &mut self.xt, &mut self.vt, |o, xo, vo, _xt, vt| {
+            for l in 0..xo.len() {
+                xo[l] += h6 * vt[l];
+                vo[l] += h6 * kv[o + l];
+            }
+        });
         StepInfo {
             evals: 4,
             substeps: 1,
@@ -446,14 +483,21 @@ impl Integrator {
             sys.acceleration(t, x, v, &mut cache);
             evals += 1;
         }
-        for i in 0..n {
-            self.vt[i] = v[i] + 0.5 * dt * cache[i];
-        }
+        let half = 0.5 * dt;
         if sys.velocity_is_v() {
-            for i in 0..n {
-                xo[i] = x[i] + dt * self.vt[i];
-            }
+            // Kick and drift fused into one parallel pass.
+            let a = &cache;
+            par_blocks2(&mut self.vt, xo, |o, vt, xo| {
+                for l in 0..vt.len() {
+                    let i = o + l;
+                    vt[l] = v[i] + half * a[i];
+                    xo[l] = x[i] + dt * vt[l];
+                }
+            });
         } else {
+            for i in 0..n {
+                self.vt[i] = v[i] + half * cache[i];
+            }
             sys.velocity(t + 0.5 * dt, x, &self.vt, &mut self.kx);
             for i in 0..n {
                 xo[i] = x[i] + dt * self.kx[i];
@@ -472,9 +516,12 @@ impl Integrator {
             sys.acceleration(t + dt, xo, &self.kv, &mut cache);
         }
         evals += 1;
-        for i in 0..n {
-            vo[i] = self.vt[i] + 0.5 * dt * cache[i];
-        }
+        let (a, vt) = (&cache, &self.vt);
+        par_blocks2(vo, &mut [], |o, vo, _| {
+            for l in 0..vo.len() {
+                vo[l] = vt[o + l] + half * a[o + l];
+            }
+        });
         self.verlet_cache = Some(cache);
         self.verlet_cache_valid = true;
         evals
@@ -771,6 +818,58 @@ impl Integrator {
             linear_iters: iters,
         }
     }
+}
+
+/// Elements per parallel block of the fused vector updates.
+const UPDATE_BLOCK: usize = 8192;
+/// Below this length the updates run on the calling thread.
+const PAR_MIN_LEN: usize = 4 * UPDATE_BLOCK;
+
+/// Like `par_blocks4` for one or two vectors (`b` may be empty: its blocks
+/// are then empty too).
+fn par_blocks2<F>(a: &mut [f64], b: &mut [f64], f: F)
+where
+    F: Fn(usize, &mut [f64], &mut [f64]) + Sync,
+{
+    use rayon::prelude::*;
+    let n = a.len();
+    if n < PAR_MIN_LEN {
+        let m = b.len().min(n);
+        f(0, a, &mut b[..m]);
+        return;
+    }
+    if b.is_empty() {
+        a.par_chunks_mut(UPDATE_BLOCK)
+            .enumerate()
+            .for_each(|(k, a)| f(k * UPDATE_BLOCK, a, &mut []));
+        return;
+    }
+    a.par_chunks_mut(UPDATE_BLOCK)
+        .zip(b[..n].par_chunks_mut(UPDATE_BLOCK))
+        .enumerate()
+        .for_each(|(k, (a, b))| f(k * UPDATE_BLOCK, a, b));
+}
+
+/// Runs `f(offset, a, b, c, d)` over matching blocks of four equally long
+/// vectors, in parallel for long vectors. Each block is processed the same
+/// way whatever thread runs it, so the result does not depend on threads.
+fn par_blocks4<F>(a: &mut [f64], b: &mut [f64], c: &mut [f64], d: &mut [f64], f: F)
+where
+    F: Fn(usize, &mut [f64], &mut [f64], &mut [f64], &mut [f64]) + Sync,
+{
+    use rayon::prelude::*;
+    let n = a.len();
+    let (b, c, d) = (&mut b[..n], &mut c[..n], &mut d[..n]);
+    if n < PAR_MIN_LEN {
+        f(0, a, b, c, d);
+        return;
+    }
+    a.par_chunks_mut(UPDATE_BLOCK)
+        .zip(b.par_chunks_mut(UPDATE_BLOCK))
+        .zip(c.par_chunks_mut(UPDATE_BLOCK))
+        .zip(d.par_chunks_mut(UPDATE_BLOCK))
+        .enumerate()
+        .for_each(|(k, (((a, b), c), d))| f(k * UPDATE_BLOCK, a, b, c, d));
 }
 
 /// The scalar test problem y' = iωy of SPEC §6, written as the real system

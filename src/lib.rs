@@ -8,6 +8,7 @@
 //! "Architecture".
 
 pub mod analysis;
+pub mod bench;
 pub mod canopy;
 pub mod collide;
 pub mod drive;
@@ -26,3 +27,5 @@ pub mod server;
 pub mod session;
 pub mod sim;
 pub mod sink;
+pub mod stress;
+pub mod spectrum;

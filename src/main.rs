@@ -32,7 +32,92 @@ enum Cmd {
     Oscillator(OscArgs),
     /// Serve the live simulation: REST API, WebSocket stream and the web client.
     Serve(ServeArgs),
+    /// FFT of a probe's tangential and normal displacement; CSV + PNG with ν_c.
+    Spectrum(SpectrumArgs),
+    /// Largest stable and energy-accurate ωΔt per scheme, by bisection, and
+    /// the blow-up stress cases.
+    Stress(StressArgs),
+    /// Benchmarks.
+    Bench(BenchArgs),
 }
+
+#[derive(clap::Args, Debug)]
+struct SpectrumArgs {
+    /// Scene file (JSON).
+    scene: PathBuf,
+    /// Probe: a vertex index, or the name of one of the scene's probes.
+    #[arg(long)]
+    probe: String,
+    /// Output folder for `<scene>_spectrum.csv` and `.png`.
+    #[arg(long, default_value = ".")]
+    out: PathBuf,
+    /// Simulated time to record, s (default: the scene's duration).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Worker threads for the force kernel (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args, Debug)]
+struct StressArgs {
+    /// Scene file (JSON).
+    scene: PathBuf,
+    /// Trial length in periods 2π/ω_max of the fastest mode.
+    #[arg(long, default_value_t = 200.0)]
+    periods: f64,
+    /// Schemes to test (comma-separated; default all).
+    #[arg(long, value_delimiter = ',')]
+    schemes: Vec<String>,
+    /// Steps per stress case (mid-run changes happen half-way).
+    #[arg(long, default_value_t = 2000)]
+    case_steps: u64,
+    /// Skip the stress cases (bisection only).
+    #[arg(long)]
+    no_cases: bool,
+    #[arg(long)]
+    threads: Option<usize>,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(clap::Args, Debug)]
+struct BenchArgs {
+    #[command(subcommand)]
+    what: BenchCmd,
+}
+
+#[derive(Subcommand, Debug)]
+enum BenchCmd {
+    /// Error vs wall time per scheme over a Δt sweep; CSV + log–log PNG.
+    WorkPrecision(WpArgs),
+}
+
+#[derive(clap::Args, Debug)]
+struct WpArgs {
+    /// Scene file (JSON).
+    scene: PathBuf,
+    /// Output folder for `<scene>_work_precision.csv` and `.png`.
+    #[arg(long, default_value = ".")]
+    out: PathBuf,
+    /// Simulated end time of every run, s.
+    #[arg(long, default_value_t = 1.0)]
+    t_end: f64,
+    /// Schemes (comma-separated; default all).
+    #[arg(long, value_delimiter = ',')]
+    schemes: Vec<String>,
+    /// ωΔt values of the sweep (comma-separated).
+    #[arg(long, value_delimiter = ',')]
+    omega_dt: Vec<f64>,
+    #[arg(long)]
+    threads: Option<usize>,
+    #[arg(long)]
+    json: bool,
+}
+
 
 #[derive(clap::Args, Debug)]
 struct ServeArgs {
@@ -141,6 +226,11 @@ fn main() -> ExitCode {
         Cmd::Run(a) => cmd_run(a),
         Cmd::Oscillator(a) => cmd_oscillator(a),
         Cmd::Serve(a) => cmd_serve(a),
+        Cmd::Spectrum(a) => cmd_spectrum(a),
+        Cmd::Stress(a) => cmd_stress(a),
+        Cmd::Bench(a) => match a.what {
+            BenchCmd::WorkPrecision(w) => cmd_work_precision(w),
+        },
     };
     match res {
         Ok(()) => ExitCode::SUCCESS,
@@ -482,4 +572,379 @@ fn cmd_serve(a: ServeArgs) -> anyhow::Result<()> {
         server.shutdown().await?;
         Ok(())
     })
+}
+
+fn parse_schemes(list: &[String], flag: &str) -> anyhow::Result<Vec<Scheme>> {
+    if list.is_empty() {
+        return Ok(Scheme::ALL.to_vec());
+    }
+    list.iter().map(|s| parse_scheme(s, flag)).collect()
+}
+
+fn create_dir(dir: &Path, flag: &str) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| bad(format!("{flag}: {}: cannot create: {e}", dir.display())))
+}
+
+fn cmd_spectrum(a: SpectrumArgs) -> anyhow::Result<()> {
+    use drape::spectrum;
+    set_threads(a.threads)?;
+    let mut scene = load_scene(&a.scene)?;
+    let probe = if let Some(i) = scene.probes.iter().position(|p| p.name == a.probe) {
+        i
+    } else {
+        let v: usize = a.probe.parse().map_err(|_| {
+            let names: Vec<&str> = scene.probes.iter().map(|p| p.name.as_str()).collect();
+            bad(format!(
+                "--probe: '{}' is neither a vertex index nor a probe of the scene ({})",
+                a.probe,
+                names.join(", ")
+            ))
+        })?;
+        if v >= scene.mesh.n_verts() {
+            return Err(bad(format!(
+                "--probe: vertex {v} out of range (mesh has {} vertices)",
+                scene.mesh.n_verts()
+            )));
+        }
+        scene.probes.push(scene::Probe {
+            name: format!("v{v}"),
+            vertex: v as u32,
+        });
+        scene.probes.len() - 1
+    };
+    let duration = match a.duration {
+        Some(d) if d.is_finite() && d > 0.0 => d,
+        Some(d) => return Err(bad(format!("--duration: must be a finite number > 0 (got {d})"))),
+        None => scene.duration,
+    };
+    create_dir(&a.out, "--out")?;
+    let mut session = Session::new(scene);
+    let dt = session.world.params.dt;
+    let steps = (duration / dt).round().max(2.0) as u64;
+    // At most 2^18 samples: sample every few steps on very long runs.
+    let every = steps.div_ceil(1 << 18).max(1);
+    let series = spectrum::record(&mut session, probe, steps, every);
+    let s = spectrum::analyse(&session, &series);
+    let name = &session.scene.name;
+    let csv = a.out.join(format!("{name}_spectrum.csv"));
+    let png = a.out.join(format!("{name}_spectrum.png"));
+    spectrum::write_csv(&csv, &s).map_err(|e| anyhow::anyhow!("{}: {e}", csv.display()))?;
+    let title = format!(
+        "{name}: probe '{}' (k/m = {:.0})",
+        session.scene.probes[probe].name,
+        session.world.params.k / session.world.params.m
+    );
+    spectrum::plot_spectrum(&png, &title, &s).map_err(|e| anyhow::anyhow!(e))?;
+    let normal_slower = s.peak_normal < s.peak_tangential;
+    if a.json {
+        println!(
+            "{}",
+            json!({
+                "scene": name, "probe": session.scene.probes[probe].name,
+                "vertex": session.scene.probes[probe].vertex, "samples": s.samples, "df_hz": s.df,
+                "nu_c_hz": s.nu_c, "lanczos_hz": s.lanczos_hz,
+                "highest_tangential_hz": s.highest_tangential, "highest_normal_hz": s.highest_normal,
+                "peak_tangential_hz": s.peak_tangential, "peak_normal_hz": s.peak_normal,
+                "normal_slower": normal_slower, "stable": s.stable,
+                "csv": csv.display().to_string(), "png": png.display().to_string(),
+            })
+        );
+    } else {
+        println!(
+            "{name}: {} samples at {:.4e} s, resolution {:.4} Hz{}",
+            s.samples,
+            series.dt,
+            s.df,
+            if s.stable {
+                ""
+            } else {
+                " (UNSTABLE: stopped early)"
+            }
+        );
+        println!(
+            "  ν_c = sqrt(M k/m)/2π = {:.3} Hz; Lanczos ω_max/2π = {:.3} Hz",
+            s.nu_c, s.lanczos_hz
+        );
+        println!(
+            "  highest frequency > {:.0} % of peak: tangential {:.3} Hz, normal {:.3} Hz",
+            100.0 * spectrum::CARRIED,
+            s.highest_tangential,
+            s.highest_normal
+        );
+        println!(
+            "  peak: tangential {:.3} Hz, normal {:.3} Hz (normal {} slower)",
+            s.peak_tangential,
+            s.peak_normal,
+            if normal_slower { "is" } else { "is not" }
+        );
+        println!("  wrote {} and {}", csv.display(), png.display());
+    }
+    Ok(())
+}
+
+fn limit_json(l: &drape::stress::Limit) -> serde_json::Value {
+    json!({"omega_dt": l.value, "capped": l.capped, "none": l.none})
+}
+
+fn limit_text(l: &drape::stress::Limit) -> String {
+    if l.none {
+        format!("< {:.3}", l.value)
+    } else if l.capped {
+        format!(">= {:.3}", l.value)
+    } else {
+        format!("{:.4}", l.value)
+    }
+}
+
+fn cmd_stress(a: StressArgs) -> anyhow::Result<()> {
+    use drape::stress::{self, Case, StressOptions};
+    set_threads(a.threads)?;
+    if !(a.periods.is_finite() && a.periods > 0.0 && a.periods <= 1e5) {
+        return Err(bad(format!("--periods: must be in (0, 1e5] (got {})", a.periods)));
+    }
+    if a.case_steps == 0 || a.case_steps > 10_000_000 {
+        return Err(bad("--case-steps: must be between 1 and 10000000"));
+    }
+    let schemes = parse_schemes(&a.schemes, "--schemes")?;
+    let scene = load_scene(&a.scene)?;
+    let opts = StressOptions {
+        periods: a.periods,
+        ..Default::default()
+    };
+    let bench = stress::Bench::new(&scene);
+    let limits: Vec<_> = schemes.iter().map(|&s| bench.scheme_stress(s, &opts)).collect();
+    let cases: Vec<_> = if a.no_cases {
+        Vec::new()
+    } else {
+        Case::ALL
+            .iter()
+            .flat_map(|&c| schemes.iter().map(move |&s| (c, s)))
+            .map(|(c, s)| stress::run_case(&scene, c, s, a.case_steps))
+            .collect()
+    };
+    if a.json {
+        let lim: Vec<_> = limits
+            .iter()
+            .map(|l| {
+                json!({"scheme": l.scheme.name(), "theory": if l.theory.is_finite() { json!(l.theory) } else { json!("inf") },
+                       "stable": limit_json(&l.stable), "energy_1e-3": limit_json(&l.energy)})
+            })
+            .collect();
+        let cs: Vec<_> = cases
+            .iter()
+            .map(|c| {
+                json!({"case": c.case.name(), "scheme": c.scheme.name(), "stable": c.stable, "trip": c.trip,
+                       "steps": c.steps, "frames": c.frames, "finite_state": c.finite_state,
+                       "finite_outputs": c.finite_outputs})
+            })
+            .collect();
+        println!(
+            "{}",
+            json!({"scene": scene.name, "omega_max": bench.omega_max, "periods": a.periods,
+                   "energy_tol": stress::ENERGY_TOL, "schemes": lim, "cases": cs})
+        );
+    } else {
+        println!(
+            "{}: ω_max = {:.4e} rad/s; trials of {} periods of ω_max",
+            scene.name, bench.omega_max, a.periods
+        );
+        println!(
+            "{:<18} {:>12} {:>14} {:>16}",
+            "scheme", "theory ωΔt", "stable ωΔt", "|ΔE|<1e-3 ωΔt"
+        );
+        for l in &limits {
+            println!(
+                "{:<18} {:>12.4} {:>14} {:>16}",
+                l.scheme.name(),
+                l.theory,
+                limit_text(&l.stable),
+                limit_text(&l.energy)
+            );
+        }
+        if !cases.is_empty() {
+            println!(
+                "{:<22} {:<18} {:>7} {:>7} {:>8} trip",
+                "case", "scheme", "stable", "steps", "finite"
+            );
+            for c in &cases {
+                println!(
+                    "{:<22} {:<18} {:>7} {:>7} {:>8} {}",
+                    c.case.name(),
+                    c.scheme.name(),
+                    c.stable,
+                    c.steps,
+                    c.finite_state && c.finite_outputs,
+                    c.trip.clone().unwrap_or_default()
+                );
+            }
+        }
+    }
+    if cases.iter().any(|c| !(c.finite_state && c.finite_outputs)) {
+        anyhow::bail!("a stress case let a non-finite value through the guard");
+    }
+    Ok(())
+}
+
+fn cmd_work_precision(a: WpArgs) -> anyhow::Result<()> {
+    use drape::bench::{self, WorkPrecision};
+    use drape::spectrum::{Series, plot_lines};
+    set_threads(a.threads)?;
+    if !(a.t_end.is_finite() && a.t_end > 0.0) {
+        return Err(bad(format!(
+            "--t-end: must be a finite number > 0 (got {})",
+            a.t_end
+        )));
+    }
+    if let Some(h) = a.omega_dt.iter().find(|h| !(h.is_finite() && **h > 0.0)) {
+        return Err(bad(format!(
+            "--omega-dt: each must be a finite number > 0 (got {h})"
+        )));
+    }
+    let schemes = parse_schemes(&a.schemes, "--schemes")?;
+    let sweep: Vec<f64> = if a.omega_dt.is_empty() {
+        bench::SWEEP.to_vec()
+    } else {
+        a.omega_dt.clone()
+    };
+    let scene = load_scene(&a.scene)?;
+    create_dir(&a.out, "--out")?;
+    let wp = WorkPrecision::new(&scene, a.t_end);
+    let pts = wp.sweep(&schemes, &sweep);
+    let name = &scene.name;
+    let csv = a.out.join(format!("{name}_work_precision.csv"));
+    let png = a.out.join(format!("{name}_work_precision.png"));
+    let mut text = String::from("scheme,omega_dt,dt,steps,error,energy_error,wall_s,evals,stable\n");
+    for p in &pts {
+        text.push_str(&format!(
+            "{},{},{:e},{},{:e},{:e},{:e},{},{}\n",
+            p.scheme.name(),
+            p.omega_dt,
+            p.dt,
+            p.steps,
+            p.error,
+            p.energy_error,
+            p.wall_s,
+            p.evals,
+            p.stable
+        ));
+    }
+    std::fs::write(&csv, text).map_err(|e| anyhow::anyhow!("{}: {e}", csv.display()))?;
+    const COLORS: [(u8, u8, u8); 8] = [
+        (31, 119, 180),
+        (255, 127, 14),
+        (44, 160, 44),
+        (214, 39, 40),
+        (148, 103, 189),
+        (140, 86, 75),
+        (227, 119, 194),
+        (127, 127, 127),
+    ];
+    let series: Vec<Series> = schemes
+        .iter()
+        .enumerate()
+        .map(|(i, &s)| Series {
+            name: s.name().into(),
+            rgb: COLORS[i % COLORS.len()],
+            points: pts
+                .iter()
+                .filter(|p| p.scheme == s && p.stable && p.error > 0.0 && p.error <= 10.0)
+                .map(|p| (p.wall_s.max(1e-6).log10(), p.error.log10()))
+                .collect(),
+        })
+        .collect();
+    plot_lines(
+        &png,
+        (720, 480),
+        &format!("{name}: work-precision to t = {} s", a.t_end),
+        "log10 wall time (s)",
+        "log10 relative position error",
+        &series,
+        &[],
+    )
+    .map_err(|e| anyhow::anyhow!(e))?;
+    let tol = 1e-6;
+    let best = bench::cheapest(&pts, tol);
+    let rk4_01 = pts
+        .iter()
+        .find(|p| p.scheme == Scheme::Rk4 && (p.omega_dt - 0.1).abs() < 1e-12)
+        .copied();
+    let fits: Vec<_> = schemes
+        .iter()
+        .filter_map(|&s| bench::fit_order(&pts, s).map(|(c, p)| (s, c, p)))
+        .collect();
+    if a.json {
+        let rows: Vec<_> = pts
+            .iter()
+            .map(|p| {
+                let f = |v: f64| if v.is_finite() { json!(v) } else { json!("inf") };
+                json!({"scheme": p.scheme.name(), "omega_dt": p.omega_dt, "dt": p.dt, "steps": p.steps,
+                       "error": f(p.error), "energy_error": f(p.energy_error), "wall_s": p.wall_s,
+                       "evals": p.evals, "stable": p.stable})
+            })
+            .collect();
+        let fj: Vec<_> = fits
+            .iter()
+            .map(|(s, c, p)| json!({"scheme": s.name(), "c": c, "order": p}))
+            .collect();
+        println!(
+            "{}",
+            json!({"scene": name, "t_end": a.t_end, "omega_max": wp.omega_max,
+                   "reference_omega_dt": bench::REFERENCE_OMEGA_DT, "reference_wall_s": wp.reference_wall_s,
+                   "points": rows, "fits": fj,
+                   "cheapest_1e-6": best.map(|b| json!({"scheme": b.scheme.name(), "omega_dt": b.omega_dt,
+                        "evals": b.evals, "wall_s": b.wall_s, "error": b.error})),
+                   "csv": csv.display().to_string(), "png": png.display().to_string()})
+        );
+    } else {
+        println!(
+            "{name}: to t = {} s, ω_max = {:.4e} rad/s, reference RK4 ωΔt = {} ({:.2} s wall)",
+            a.t_end,
+            wp.omega_max,
+            bench::REFERENCE_OMEGA_DT,
+            wp.reference_wall_s
+        );
+        println!(
+            "{:<18} {:>7} {:>9} {:>11} {:>11} {:>9} {:>10}",
+            "scheme", "ωΔt", "steps", "error", "energy err", "wall s", "evals"
+        );
+        for p in &pts {
+            println!(
+                "{:<18} {:>7} {:>9} {:>11.3e} {:>11.3e} {:>9.3} {:>10}",
+                p.scheme.name(),
+                p.omega_dt,
+                p.steps,
+                p.error,
+                p.energy_error,
+                p.wall_s,
+                p.evals
+            );
+        }
+        for (s, c, p) in &fits {
+            println!("  fit {:<18} error ≈ {c:.3e} (ωΔt)^{p:.2}", s.name());
+        }
+        match best {
+            Some(b) => {
+                print!(
+                    "  cheapest at error <= {tol:e}: {} at ωΔt = {} ({} evals, {:.3} s)",
+                    b.scheme.name(),
+                    b.omega_dt,
+                    b.evals,
+                    b.wall_s
+                );
+                if let Some(r) = rk4_01 {
+                    print!(
+                        "; RK4 at ωΔt = 0.1: {} evals, {:.3} s, error {:.2e} → {:.2}x fewer evals",
+                        r.evals,
+                        r.wall_s,
+                        r.error,
+                        r.evals as f64 / b.evals.max(1) as f64
+                    );
+                }
+                println!();
+            }
+            None => println!("  no run reached error <= {tol:e}"),
+        }
+        println!("  wrote {} and {}", csv.display(), png.display());
+    }
+    Ok(())
 }

@@ -199,6 +199,189 @@ pub fn accumulate_forces(model: SpringModel, k: f64, springs: &Springs, x: &[f64
     }
 }
 
+/// Edges per parallel task of the force kernel's edge pass.
+const EDGE_BLOCK: usize = 4096;
+/// Vertices per parallel task of the gather pass.
+const VERT_BLOCK: usize = 1024;
+/// Below this many springs the kernel runs on the calling thread only: a
+/// rayon dispatch costs a few microseconds, more than the whole evaluation.
+const PAR_MIN_SPRINGS: usize = 8192;
+
+thread_local! {
+    /// Per-edge force scratch (3 per spring) of `accumulate_accel`, owned by
+    /// the thread that runs the loop; it grows once to the largest mesh seen
+    /// and is then reused, so a step does not allocate.
+    static EDGE_FORCE: std::cell::RefCell<Vec<f64>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Model-II force of four springs at once, written so that LLVM vectorises
+/// the square roots and divisions (SSE2 `sqrtpd` / `divpd` on any x86-64).
+/// IEEE square root and division are correctly rounded in every lane, so the
+/// result is the same bits as the scalar formula.
+#[inline(always)]
+fn fabric_edges4(k: f64, ends: &[[u32; 2]; 4], rest_len: &[f64; 4], x: &[f64], ef: &mut [f64; 12]) {
+    let mut dx = [0.0; 4];
+    let mut dy = [0.0; 4];
+    let mut dz = [0.0; 4];
+    for l in 0..4 {
+        let [i, j] = ends[l];
+        let (a, b) = (3 * i as usize, 3 * j as usize);
+        dx[l] = x[a] - x[b];
+        dy[l] = x[a + 1] - x[b + 1];
+        dz[l] = x[a + 2] - x[b + 2];
+    }
+    let mut c = [0.0; 4];
+    for l in 0..4 {
+        let len = (dx[l] * dx[l] + dy[l] * dy[l] + dz[l] * dz[l]).sqrt();
+        c[l] = k * (rest_len[l] / len - 1.0);
+    }
+    for l in 0..4 {
+        ef[3 * l] = c[l] * dx[l];
+        ef[3 * l + 1] = c[l] * dy[l];
+        ef[3 * l + 2] = c[l] * dz[l];
+    }
+}
+
+/// Force on end i of every spring in `ends` (one block), into `ef` (3 per spring).
+fn edge_forces_block(
+    model: SpringModel,
+    k: f64,
+    springs: &Springs,
+    first: usize,
+    uniform: bool,
+    x: &[f64],
+    ef: &mut [f64],
+) {
+    let count = ef.len() / 3;
+    let ends = &springs.ends[first..first + count];
+    let rest = &springs.rest_len[first..first + count];
+    if model == SpringModel::Fabric && uniform {
+        // Same formula as the serial kernel: f_i = k (l0 / l − 1) d.
+        let mut e_chunks = ends.chunks_exact(4);
+        let mut r_chunks = rest.chunks_exact(4);
+        let mut f_chunks = ef.chunks_exact_mut(12);
+        for ((e4, r4), f12) in (&mut e_chunks).zip(&mut r_chunks).zip(&mut f_chunks) {
+            let e4: &[[u32; 2]; 4] = e4.try_into().expect("chunk of 4");
+            let r4: &[f64; 4] = r4.try_into().expect("chunk of 4");
+            let f12: &mut [f64; 12] = f12.try_into().expect("chunk of 12");
+            fabric_edges4(k, e4, r4, x, f12);
+        }
+        let done = count - e_chunks.remainder().len();
+        for s in done..count {
+            let [i, j] = ends[s];
+            let d = sub(x, i as usize, j as usize);
+            let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            let c = k * (rest[s] / len - 1.0);
+            ef[3 * s] = c * d[0];
+            ef[3 * s + 1] = c * d[1];
+            ef[3 * s + 2] = c * d[2];
+        }
+        return;
+    }
+    for s in 0..count {
+        let g = first + s;
+        let [i, j] = ends[s];
+        let d = sub(x, i as usize, j as usize);
+        let f = spring_force(model, k * springs.stiffness[g], d, rest[s], springs.rest_vec[g]);
+        ef[3 * s..3 * s + 3].copy_from_slice(&f);
+    }
+}
+
+/// Sums the edge forces of the vertices `first..` of one block into `out`
+/// (3 per vertex) in CSR order, times the vertex's inverse mass when given;
+/// fixed vertices get 0 and are not summed.
+fn gather_block(
+    adj: &crate::mesh::Adjacency,
+    ef: &[f64],
+    is_fixed: &[bool],
+    inv_mass: Option<&[f64]>,
+    first: usize,
+    out: &mut [f64],
+) {
+    for (lv, o) in out.chunks_exact_mut(3).enumerate() {
+        let v = first + lv;
+        if is_fixed[v] {
+            o.fill(0.0);
+            continue;
+        }
+        let (s0, s1) = (adj.offsets[v] as usize, adj.offsets[v + 1] as usize);
+        let mut acc = [0.0f64; 3];
+        for (&nb, &e) in adj.neighbors[s0..s1].iter().zip(&adj.edge_ids[s0..s1]) {
+            let e = 3 * e as usize;
+            let f = [ef[e], ef[e + 1], ef[e + 2]];
+            // Springs store i < j and `ef` is the force on i: v is end i
+            // exactly when its neighbour has the larger index.
+            if nb as usize > v {
+                acc[0] += f[0];
+                acc[1] += f[1];
+                acc[2] += f[2];
+            } else {
+                acc[0] -= f[0];
+                acc[1] -= f[1];
+                acc[2] -= f[2];
+            }
+        }
+        match inv_mass {
+            None => o.copy_from_slice(&acc),
+            Some(im) => {
+                let w = im[v];
+                o[0] = acc[0] * w;
+                o[1] = acc[1] * w;
+                o[2] = acc[2] * w;
+            }
+        }
+    }
+}
+
+/// The parallel, deterministic force kernel of the stepper: `out` (3 n) =
+/// the spring force on every moving vertex, times `inv_mass[v]` when given
+/// (pass k / m and `None` for uniform masses); 0 on fixed vertices.
+///
+/// Two passes, both split over rayon in fixed blocks: (1) every spring's force
+/// on its first end into a per-edge buffer, (2) per vertex, the sum over its
+/// CSR slots (`adj`, built from the same `springs`) in slot order. No value
+/// depends on how the blocks are spread over threads, so 1 and 2 threads give
+/// the same bits. The edge buffer is thread-local scratch reused across calls.
+pub fn accumulate_accel(
+    model: SpringModel,
+    k: f64,
+    springs: &Springs,
+    adj: &crate::mesh::Adjacency,
+    is_fixed: &[bool],
+    inv_mass: Option<&[f64]>,
+    x: &[f64],
+    out: &mut [f64],
+) {
+    let n_springs = springs.len();
+    debug_assert_eq!(adj.edge_ids.len(), 2 * n_springs);
+    let uniform = springs.uniform();
+    let run = |ef: &mut [f64], out: &mut [f64]| {
+        if n_springs < PAR_MIN_SPRINGS {
+            edge_forces_block(model, k, springs, 0, uniform, x, ef);
+            gather_block(adj, ef, is_fixed, inv_mass, 0, out);
+            return;
+        }
+        ef.par_chunks_mut(3 * EDGE_BLOCK)
+            .enumerate()
+            .for_each(|(b, efb)| edge_forces_block(model, k, springs, b * EDGE_BLOCK, uniform, x, efb));
+        let ef = &*ef;
+        out.par_chunks_mut(3 * VERT_BLOCK)
+            .enumerate()
+            .for_each(|(b, ob)| gather_block(adj, ef, is_fixed, inv_mass, b * VERT_BLOCK, ob));
+    };
+    EDGE_FORCE.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut buf) => {
+            if buf.len() < 3 * n_springs {
+                buf.resize(3 * n_springs, 0.0);
+            }
+            run(&mut buf[..3 * n_springs], out);
+        }
+        // Re-entered on this thread (a rayon worker that stole another
+        // simulation's task while waiting): use a private buffer.
+        Err(_) => run(&mut vec![0.0; 3 * n_springs], out),
+    });
+}
+
 /// Total spring potential energy, J.
 pub fn potential_energy(model: SpringModel, k: f64, springs: &Springs, x: &[f64]) -> f64 {
     (0..springs.len())

@@ -625,14 +625,23 @@ impl Dynamics for ClothRhs<'_> {
         let p = &world.params;
         let springs = &world.topo.springs;
         let n3 = dv.len();
+        // The parallel kernel writes f/m on moving vertices and 0 on fixed
+        // ones directly into dv (uniform masses fold 1/m into k).
+        let topo = &world.topo;
         if world.uniform_mass {
-            // Accumulate k/m directly into dv: one pass less.
-            model::accumulate_forces(p.model, p.k / p.m, springs, x, dv);
+            model::accumulate_accel(
+                p.model,
+                p.k / p.m,
+                springs,
+                &topo.adjacency,
+                &topo.is_fixed,
+                None,
+                x,
+                dv,
+            );
         } else {
-            model::accumulate_forces(p.model, p.k, springs, x, self.force);
-            for i in 0..n3 {
-                dv[i] = self.force[i] * world.inv_mass[i / 3];
-            }
+            let im = Some(world.inv_mass.as_slice());
+            model::accumulate_accel(p.model, p.k, springs, &topo.adjacency, &topo.is_fixed, im, x, dv);
         }
         let has_u = world.ext_u0.len() == n3;
         let has_a = world.ext_a.len() == n3;
@@ -660,8 +669,10 @@ impl Dynamics for ClothRhs<'_> {
                 dv[i] += world.ext_a[i];
             }
         }
-        for &v in &world.topo.fixed {
-            dv[3 * v as usize..3 * v as usize + 3].fill(0.0);
+        if p.kappa > 0.0 || has_a {
+            for &v in &world.topo.fixed {
+                dv[3 * v as usize..3 * v as usize + 3].fill(0.0);
+            }
         }
     }
 
