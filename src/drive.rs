@@ -104,6 +104,10 @@ pub struct Drive {
     pub pinned: Vec<u32>,
     /// Vertices with prescribed motion.
     pub prescribed: Vec<Prescribed>,
+    /// Linear air drag c (1/s): an external force −c m w per vertex, w the
+    /// velocity relative to the prescribed field (still air when there is
+    /// none). `None` when zero.
+    pub air_drag: Option<f64>,
 }
 
 impl Drive {

@@ -16,7 +16,7 @@ use crate::drive::{Drive, Motion, Prescribed, VelocityField};
 use crate::integrate::Scheme;
 use crate::mesh::{self, Mesh, Plane};
 use crate::model::{SpringModel, Springs};
-use crate::sim::{self, Params, Stepper, World};
+use crate::sim::{self, Damping, Params, Stepper, World};
 
 /// A scene error: which file, which field (a JSON path), and why.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -108,6 +108,9 @@ pub struct MaterialFile {
     pub kappa: f64,
     #[serde(default = "one")]
     pub rest_scale: f64,
+    /// `"internal"` (the paper's −κ v_s, default) or `"dashpot"`.
+    #[serde(default)]
+    pub damping: Option<String>,
 }
 
 impl Default for MaterialFile {
@@ -118,6 +121,7 @@ impl Default for MaterialFile {
             m: 0.625,
             kappa: 0.0,
             rest_scale: 1.0,
+            damping: None,
         }
     }
 }
@@ -204,6 +208,9 @@ pub struct DriveFile {
     pub point_force: Vec<PointForceFile>,
     #[serde(default)]
     pub prescribed: Vec<PrescribedFile>,
+    /// Linear air drag coefficient c, 1/s (external force −c m v).
+    #[serde(default)]
+    pub air_drag: Option<f64>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -395,6 +402,7 @@ pub struct Scene {
     pub m: f64,
     pub kappa: f64,
     pub rest_scale: f64,
+    pub damping: Damping,
     pub drive: Drive,
     pub relax: Relax,
     pub perturb: Option<Perturb>,
@@ -760,6 +768,16 @@ fn validate(raw: SceneFile, file: &str, base: &Path) -> Result<Scene, SceneError
     let m = ctx.positive("material.m", mat.m)?;
     let kappa = ctx.non_negative("material.kappa", mat.kappa)?;
     let rest_scale = ctx.positive("material.rest_scale", mat.rest_scale)?;
+    let damping = match mat.damping.as_deref() {
+        None | Some("internal") => Damping::Internal,
+        Some("dashpot") => Damping::Dashpot,
+        Some(o) => {
+            return Err(ctx.err(
+                "material.damping",
+                format!("unknown damping '{o}' (expected internal or dashpot)"),
+            ));
+        }
+    };
 
     // Pins.
     let mut pinned: Vec<u32> = Vec::new();
@@ -872,6 +890,12 @@ fn validate(raw: SceneFile, file: &str, base: &Path) -> Result<Scene, SceneError
                     }
                 }
             });
+        }
+        if let Some(c) = d.air_drag {
+            let c = ctx.non_negative("drive.air_drag", c)?;
+            if c > 0.0 {
+                drive.air_drag = Some(c);
+            }
         }
         for (i, ef) in d.edge_force.iter().enumerate() {
             let field = format!("drive.edge_force[{i}]");
@@ -1076,6 +1100,7 @@ fn validate(raw: SceneFile, file: &str, base: &Path) -> Result<Scene, SceneError
         m,
         kappa,
         rest_scale,
+        damping,
         drive,
         relax,
         perturb,
@@ -1193,6 +1218,7 @@ pub fn build(scene: &Scene) -> Built {
         params,
         scene.mesh.positions.clone(),
     );
+    world.damping = scene.damping;
     if scene
         .mass_scale
         .iter()
@@ -1245,16 +1271,43 @@ fn auto_dt(omega_dt: f64, omega: f64) -> f64 {
     }
 }
 
+/// Work–precision fits `error ≈ C (ωΔt)^p` of the fixed-step schemes, from
+/// `drape bench work-precision` on the drum (t = 1 s) and the wrinkle
+/// (t = 0.5 s) scenes (docs/analysis.md): (scheme, force evaluations per step,
+/// [(C, p) drum, (C, p) wrinkle], largest ωΔt measured stable on the drum by
+/// `drape stress`). Euler, symplectic Euler and implicit Euler are never
+/// cheaper at any tolerance below 1e-2, and rk45's error is set by its own
+/// tolerance rather than by Δt, so they are not candidates.
+const WP_FITS: [(Scheme, f64, [(f64, f64); 2], f64); 4] = [
+    (Scheme::Heun, 2.0, [(5.243e-2, 1.99), (2.468e-5, 2.29)], 0.8),
+    (Scheme::Rk4, 4.0, [(8.437e-4, 3.69), (6.067e-8, 3.80)], 2.4),
+    (Scheme::Verlet, 1.0, [(1.252e-2, 1.97), (1.295e-4, 1.00)], 1.8),
+    (Scheme::Yoshida4, 3.0, [(9.142e-3, 3.81), (8.473e-4, 1.00)], 1.2),
+];
+
 /// Scheme `"auto"`: the cheapest scheme and ωΔt reaching `tolerance`
 /// (relative position error over the run), from the work–precision
-/// measurements recorded in the README (`drape bench work-precision`).
+/// measurements (`WP_FITS`, docs/analysis.md). Per scheme the step is the
+/// smaller of the two scenes' ωΔt = (tol / C)^(1/p), kept inside the
+/// measured stable range; the cost is force evaluations per unit ωt,
+/// evals_per_step / ωΔt. At 1e-6 this is RK4 at ωΔt ≈ 0.16.
 pub fn choose_for_tolerance(tolerance: f64) -> (Scheme, f64) {
-    // RK4's global error at ωΔt = h behaves like C h⁴; measured C ≈ 0.05 on
-    // the drum and square drum (README table). Above 1e-3 Verlet is cheaper.
-    if tolerance >= 1e-3 {
-        (Scheme::Verlet, 0.2)
+    let tol = if tolerance.is_finite() && tolerance > 0.0 {
+        tolerance
     } else {
-        let h = (tolerance / 0.05).powf(0.25).clamp(0.005, 1.0);
-        (Scheme::Rk4, h)
+        1e-6
+    };
+    let mut best = (Scheme::Rk4, 0.1, f64::INFINITY);
+    for (scheme, evals, fits, stable) in WP_FITS {
+        let h = fits
+            .iter()
+            .map(|&(c, p)| (tol / c).powf(1.0 / p))
+            .fold(f64::INFINITY, f64::min)
+            .clamp(1e-3, stable);
+        let cost = evals / h;
+        if cost < best.2 {
+            best = (scheme, h, cost);
+        }
     }
+    (best.0, best.1)
 }

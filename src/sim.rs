@@ -11,6 +11,31 @@ use crate::integrate::{Dynamics, Integrator, Scheme, StepInfo};
 use crate::mesh::{Adjacency, Mesh};
 use crate::model::{self, SpringModel, Springs};
 
+/// Which velocity the damping coefficient κ acts on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Damping {
+    /// The paper's impulse method (SPEC §3): −κ v_s with v_s = w − u(t) the
+    /// velocity of the spring impulse. Exact for carried and falling cloth;
+    /// but where springs statically balance an external force for a long
+    /// time (a hanging cloth), v_s grows like g t and so does the damping
+    /// force — use `Dashpot` for such scenes.
+    #[default]
+    Internal,
+    /// Kelvin–Voigt dashpots along the springs, −κ m ((v_i − v_j)·e) e:
+    /// damps deformation rates only (zero for rigid translation and in
+    /// static equilibrium).
+    Dashpot,
+}
+
+impl Damping {
+    pub fn name(self) -> &'static str {
+        match self {
+            Damping::Internal => "internal",
+            Damping::Dashpot => "dashpot",
+        }
+    }
+}
+
 /// The parameters users change live (REST `PATCH /api/params`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Params {
@@ -140,13 +165,19 @@ pub fn stage_names(world: &World) -> Vec<String> {
     let mut s = vec![format!("springs:{}", world.params.model.name())];
     s.push(format!("integrate:{}", world.params.scheme.name()));
     if world.params.kappa > 0.0 {
-        s.push("damping".into());
+        s.push(match world.damping {
+            Damping::Internal => "damping".into(),
+            Damping::Dashpot => "damping:dashpot".into(),
+        });
     }
     if world.drive.gravity.is_some() {
         s.push("gravity".into());
     }
     if !world.drive.loads.is_empty() {
         s.push("loads".into());
+    }
+    if world.drive.air_drag.is_some() {
+        s.push("air_drag".into());
     }
     if world.drive.field.is_some() {
         s.push("velocity_field".into());
@@ -167,6 +198,8 @@ pub struct World {
     pub topo: Topology,
     pub drive: Drive,
     pub params: Params,
+    /// What κ damps (material property, fixed per scene).
+    pub damping: Damping,
     pub state: State,
     /// The state at t = 0 (after relax and perturbation), for `reset`.
     pub initial: State,
@@ -240,6 +273,7 @@ impl World {
             topo,
             drive,
             params,
+            damping: Damping::Internal,
             initial: state.clone(),
             last_good: state.clone(),
             state,
@@ -645,7 +679,42 @@ impl Dynamics for ClothRhs<'_> {
         }
         let has_u = world.ext_u0.len() == n3;
         let has_a = world.ext_a.len() == n3;
-        if p.kappa > 0.0 {
+        if p.kappa > 0.0 && world.damping == Damping::Dashpot {
+            // Kelvin–Voigt dashpots along the springs: a_i −= κ m/m_i ((v_i − v_j)·e) e.
+            // Zero for rigid translation and at static equilibrium.
+            let field = world.drive.field.as_ref();
+            let vel = |i: usize| -> [f64; 3] {
+                let mut v = [w[3 * i], w[3 * i + 1], w[3 * i + 2]];
+                if let Some(f) = field {
+                    let fv = f.at(&x[3 * i..3 * i + 3], t);
+                    for c in 0..3 {
+                        v[c] += fv[c];
+                    }
+                }
+                v
+            };
+            for s in 0..springs.len() {
+                let [i, j] = springs.ends[s];
+                let (i, j) = (i as usize, j as usize);
+                let d = [
+                    x[3 * i] - x[3 * j],
+                    x[3 * i + 1] - x[3 * j + 1],
+                    x[3 * i + 2] - x[3 * j + 2],
+                ];
+                let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                if l <= 0.0 {
+                    continue;
+                }
+                let (vi, vj) = (vel(i), vel(j));
+                let rate =
+                    ((vi[0] - vj[0]) * d[0] + (vi[1] - vj[1]) * d[1] + (vi[2] - vj[2]) * d[2]) / (l * l);
+                let c = p.kappa * p.m * rate * springs.stiffness[s];
+                for k in 0..3 {
+                    dv[3 * i + k] -= c * d[k] * world.inv_mass[i];
+                    dv[3 * j + k] += c * d[k] * world.inv_mass[j];
+                }
+            }
+        } else if p.kappa > 0.0 {
             let dtu = t - world.ext_t0;
             let uniform_kappa = world.topo.kappa_scale.iter().all(|&s| s == 1.0);
             for i in 0..n3 {
@@ -669,7 +738,12 @@ impl Dynamics for ClothRhs<'_> {
                 dv[i] += world.ext_a[i];
             }
         }
-        if p.kappa > 0.0 || has_a {
+        if let Some(c) = world.drive.air_drag {
+            for i in 0..n3 {
+                dv[i] -= c * w[i];
+            }
+        }
+        if p.kappa > 0.0 || has_a || world.drive.air_drag.is_some() {
             for &v in &world.topo.fixed {
                 dv[3 * v as usize..3 * v as usize + 3].fill(0.0);
             }
@@ -681,7 +755,7 @@ impl Dynamics for ClothRhs<'_> {
     }
 
     fn acceleration_depends_on_x_only(&self) -> bool {
-        self.world.params.kappa == 0.0
+        self.world.params.kappa == 0.0 && self.world.drive.air_drag.is_none()
     }
 }
 

@@ -24,9 +24,8 @@ fn run_json(args: &[&str]) -> serde_json::Value {
         "drape {args:?} failed: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
-        panic!("not JSON ({e}): {}", String::from_utf8_lossy(&out.stdout))
-    })
+    serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("not JSON ({e}): {}", String::from_utf8_lossy(&out.stdout)))
 }
 
 #[test]
@@ -46,7 +45,15 @@ fn every_scene_parses_validates_and_runs_stably() {
         assert!(f.positions.iter().all(|v| v.is_finite()));
         assert_eq!(s.world.state.step, 300);
     }
-    for required in ["drum", "drum_m10", "drum_m2_5", "square_drum", "youngs_modulus", "wrinkle", "hanging"] {
+    for required in [
+        "drum",
+        "drum_m10",
+        "drum_m2_5",
+        "square_drum",
+        "youngs_modulus",
+        "wrinkle",
+        "hanging",
+    ] {
         assert!(names.iter().any(|n| n == required), "scene {required} missing");
     }
 }
@@ -85,10 +92,19 @@ fn run_json_has_every_contract_key() {
     // M = 6 on a one-diagonal grid: Gershgorin sqrt(2·6·1000/0.625).
     let g = v["omega_bound_gershgorin"].as_f64().unwrap();
     assert!((g - (12.0f64 * 1000.0 / 0.625).sqrt()).abs() < 1e-9);
-    let stages: Vec<&str> = v["stages"].as_array().unwrap().iter().map(|s| s.as_str().unwrap()).collect();
+    let stages: Vec<&str> = v["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s.as_str().unwrap())
+        .collect();
     assert!(stages.contains(&"springs:fabric") && stages.contains(&"pins"));
     // Skip what the scene doesn't need: no gravity, no damping, no collision.
-    assert!(!stages.iter().any(|s| s.starts_with("gravity") || s.starts_with("collision") || *s == "damping"));
+    assert!(
+        !stages
+            .iter()
+            .any(|s| s.starts_with("gravity") || s.starts_with("collision") || *s == "damping")
+    );
     let hang = run_json(&["run", "scenes/hanging.json", "--steps", "50", "--json"]);
     let stages = hang["stages"].as_array().unwrap();
     assert!(stages.iter().any(|s| s == "gravity") && stages.iter().any(|s| s == "damping"));
@@ -96,7 +112,17 @@ fn run_json_has_every_contract_key() {
 
 #[test]
 fn scheme_and_dt_flags_override_the_scene() {
-    let v = run_json(&["run", "scenes/drum.json", "--steps", "20", "--scheme", "verlet", "--dt", "1e-4", "--json"]);
+    let v = run_json(&[
+        "run",
+        "scenes/drum.json",
+        "--steps",
+        "20",
+        "--scheme",
+        "verlet",
+        "--dt",
+        "1e-4",
+        "--json",
+    ]);
     assert_eq!(v["scheme"], "verlet");
     assert_eq!(v["dt"], 1e-4);
     assert!((v["sim_time"].as_f64().unwrap() - 2e-3).abs() < 1e-12);
@@ -142,12 +168,24 @@ fn obj_and_probe_csv_outputs() {
     let per = (1.0 / (60.0 * dt)).round() as usize;
     assert_eq!(rows.len(), 1 + 120usize.div_ceil(per));
     assert_eq!(rows[0][4..7], [0.0, 0.0, 0.0]);
-    assert!(rows.last().unwrap()[4..7].iter().any(|v| v.abs() > 1e-7), "probe did not move");
+    assert!(
+        rows.last().unwrap()[4..7].iter().any(|v| v.abs() > 1e-7),
+        "probe did not move"
+    );
 }
 
 #[test]
 fn oscillator_command_prints_table1_values() {
-    let v = run_json(&["oscillator", "--scheme", "rk4", "--omega-dt", "0.1", "--steps", "40000", "--json"]);
+    let v = run_json(&[
+        "oscillator",
+        "--scheme",
+        "rk4",
+        "--omega-dt",
+        "0.1",
+        "--steps",
+        "40000",
+        "--json",
+    ]);
     let c = v["energy_rel_change"].as_f64().unwrap();
     let expect = (1.0 - 0.1f64.powi(6) / 72.0 + 0.1f64.powi(8) / 576.0).powi(40000) - 1.0;
     assert!(((c - expect) / expect).abs() < 0.05, "{c} vs {expect}");
@@ -161,8 +199,16 @@ fn oscillator_command_prints_table1_values() {
 fn run_bad(dir: &Path, name: &str, text: &str) -> (i32, String) {
     let p = dir.join(name);
     std::fs::write(&p, text).unwrap();
-    let out = drape().arg("run").arg(&p).args(["--steps", "2"]).output().unwrap();
-    (out.status.code().unwrap_or(-1), String::from_utf8_lossy(&out.stderr).into_owned())
+    let out = drape()
+        .arg("run")
+        .arg(&p)
+        .args(["--steps", "2"])
+        .output()
+        .unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
 }
 
 #[test]
@@ -171,23 +217,48 @@ fn bad_scene_files_exit_2_with_one_line_naming_file_field_reason() {
     std::fs::write(d.join("broken.obj"), "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n").unwrap();
     let base = r#""name": "bad", "mesh": {"kind": "grid", "size": [1, 1], "cells": [4, 4]}"#;
     let cases: Vec<(&str, String, &str, &str)> = vec![
-        ("unknown_field.json", format!("{{{base}, \"colour\": 3}}"), "colour", "unknown field"),
+        (
+            "unknown_field.json",
+            format!("{{{base}, \"colour\": 3}}"),
+            "colour",
+            "unknown field",
+        ),
         (
             "wrong_type.json",
             format!("{{{base}, \"material\": {{\"k\": \"stiff\", \"m\": 1}}}}"),
             "material.k",
             "invalid type",
         ),
-        ("k_zero.json", format!("{{{base}, \"material\": {{\"k\": 0, \"m\": 1}}}}"), "material.k", "> 0"),
-        ("m_neg.json", format!("{{{base}, \"material\": {{\"k\": 1, \"m\": -2}}}}"), "material.m", "> 0"),
+        (
+            "k_zero.json",
+            format!("{{{base}, \"material\": {{\"k\": 0, \"m\": 1}}}}"),
+            "material.k",
+            "> 0",
+        ),
+        (
+            "m_neg.json",
+            format!("{{{base}, \"material\": {{\"k\": 1, \"m\": -2}}}}"),
+            "material.m",
+            "> 0",
+        ),
         (
             "kappa_neg.json",
             format!("{{{base}, \"material\": {{\"k\": 1, \"m\": 1, \"kappa\": -0.1}}}}"),
             "material.kappa",
             ">= 0",
         ),
-        ("dt_zero.json", format!("{{{base}, \"integrator\": {{\"dt\": 0}}}}"), "integrator.dt", "> 0"),
-        ("dt_inf.json", format!("{{{base}, \"integrator\": {{\"dt\": 1e999}}}}"), "integrator.dt", ""),
+        (
+            "dt_zero.json",
+            format!("{{{base}, \"integrator\": {{\"dt\": 0}}}}"),
+            "integrator.dt",
+            "> 0",
+        ),
+        (
+            "dt_inf.json",
+            format!("{{{base}, \"integrator\": {{\"dt\": 1e999}}}}"),
+            "integrator.dt",
+            "",
+        ),
         (
             "dt_word.json",
             format!("{{{base}, \"integrator\": {{\"dt\": \"fast\"}}}}"),
@@ -218,24 +289,51 @@ fn bad_scene_files_exit_2_with_one_line_naming_file_field_reason() {
             "mesh.path",
             "line 4",
         ),
-        ("pin_none.json", format!("{{{base}, \"pin\": {{\"vertices\": [99]}}}}"), "pin.vertices[0]", "does not exist"),
-        ("pin_edge.json", format!("{{{base}, \"pin\": {{\"edge\": \"middle\"}}}}"), "pin.edge", "unknown edge"),
+        (
+            "pin_none.json",
+            format!("{{{base}, \"pin\": {{\"vertices\": [99]}}}}"),
+            "pin.vertices[0]",
+            "does not exist",
+        ),
+        (
+            "pin_edge.json",
+            format!("{{{base}, \"pin\": {{\"edge\": \"middle\"}}}}"),
+            "pin.edge",
+            "unknown edge",
+        ),
         (
             "scheme.json",
             format!("{{{base}, \"integrator\": {{\"scheme\": \"leapfrog\"}}}}"),
             "integrator.scheme",
             "unknown scheme",
         ),
-        ("not_json.json", "{ this is not json".into(), "", "key must be a string"),
+        (
+            "not_json.json",
+            "{ this is not json".into(),
+            "",
+            "key must be a string",
+        ),
     ];
     for (file, text, field, reason) in cases {
         let (code, err) = run_bad(&d, file, &text);
         assert_eq!(code, 2, "{file}: exit code {code}, stderr: {err}");
         let lines: Vec<&str> = err.lines().collect();
         assert_eq!(lines.len(), 1, "{file}: expected one line, got {err:?}");
-        assert!(lines[0].contains(file), "{file}: line does not name the file: {}", lines[0]);
-        assert!(lines[0].contains(field), "{file}: line does not name field {field}: {}", lines[0]);
-        assert!(lines[0].contains(reason), "{file}: line does not give reason '{reason}': {}", lines[0]);
+        assert!(
+            lines[0].contains(file),
+            "{file}: line does not name the file: {}",
+            lines[0]
+        );
+        assert!(
+            lines[0].contains(field),
+            "{file}: line does not name field {field}: {}",
+            lines[0]
+        );
+        assert!(
+            lines[0].contains(reason),
+            "{file}: line does not give reason '{reason}': {}",
+            lines[0]
+        );
         assert!(!err.contains("panicked"), "{file}: panicked: {err}");
     }
 }

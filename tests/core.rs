@@ -509,3 +509,66 @@ fn suspension_lines_attach_to_the_surface_and_share_a_heavy_payload() {
     let z = s.world.state.x[3 * payload + 2];
     assert!(z < -0.99, "payload at z = {z}");
 }
+
+#[test]
+fn dashpot_damping_settles_a_hanging_cloth_and_spares_rigid_motion() {
+    let hang = |damping: &str, kappa: f64, drag: f64| {
+        format!(
+            r#"{{"name": "hang", "mesh": {{"kind": "grid", "size": [0.5, 0.5], "cells": [6, 6], "plane": "xz"}},
+                "material": {{"k": 200, "m": 0.01, "kappa": {kappa}, "damping": "{damping}"}},
+                "pin": {{"edge": "top"}},
+                "drive": {{"gravity": [0, 0, -9.81], "air_drag": {drag}}},
+                "initial": {{"velocity": [0, 0.3, 0]}},
+                "integrator": {{"scheme": "rk4", "dt": "auto"}}}}"#
+        )
+    };
+    let strain_at = |json: &str, t: f64| {
+        let mut s = session(json);
+        let n = (t / s.world.params.dt) as u64;
+        s.step_n(n);
+        let d = s.frame().diag;
+        (d.max_strain, d.kinetic)
+    };
+    // Dashpots damp the deformation, air drag the swing.
+    let dash = hang("dashpot", 5.0, 1.0);
+    let (s4, k4) = strain_at(&dash, 4.0);
+    let (s8, k8) = strain_at(&dash, 8.0);
+    assert!(
+        k8 < 1e-3 * k4.max(1e-9) || k8 < 1e-9,
+        "kinetic {k4:.3e} -> {k8:.3e}"
+    );
+    assert!(
+        (s8 - s4).abs() < 1e-3 * s4,
+        "dashpot: strain drifts {s4:.5e} -> {s8:.5e}"
+    );
+    // The paper's internal-velocity damping pulls the statically held cloth
+    // down ever harder (v_s = w − g t): the strain keeps growing.
+    let internal = hang("internal", 5.0, 0.0);
+    let (i4, _) = strain_at(&internal, 4.0);
+    let (i8, _) = strain_at(&internal, 8.0);
+    assert!(i8 > 1.3 * i4, "internal damping: strain {i4:.4e} -> {i8:.4e}");
+    // Rigid translation is not damped by dashpots either.
+    let mut s = session(
+        r#"{"name": "fall", "mesh": {"kind": "grid", "size": [1, 1], "cells": [4, 4]},
+            "material": {"k": 100, "m": 0.1, "kappa": 20, "damping": "dashpot"},
+            "drive": {"gravity": [0, 0, -9.81]}, "initial": {"velocity": [1, 0, 0]},
+            "integrator": {"scheme": "rk4", "dt": 0.001}}"#,
+    );
+    s.step_n(1000);
+    let vx = s.world.state.w[0];
+    let vz = s.world.state.w[2];
+    assert!(
+        (vx - 1.0).abs() < 1e-12 && (vz + 9.81).abs() < 1e-9,
+        "v = ({vx}, {vz})"
+    );
+    // Air drag is an external force: terminal velocity g / c.
+    let mut s = session(
+        r#"{"name": "drag", "mesh": {"kind": "grid", "size": [1, 1], "cells": [4, 4]},
+            "material": {"k": 100, "m": 0.1, "kappa": 3},
+            "drive": {"gravity": [0, 0, -9.81], "air_drag": 2.0},
+            "integrator": {"scheme": "rk4", "dt": 0.001}}"#,
+    );
+    s.step_n(10_000);
+    let vz = s.world.state.w[2];
+    assert!((vz + 9.81 / 2.0).abs() < 1e-6, "terminal velocity {vz}");
+}
