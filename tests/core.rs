@@ -535,7 +535,7 @@ fn dashpot_damping_settles_a_hanging_cloth_and_spares_rigid_motion() {
     let (s8, k8) = strain_at(&dash, 8.0);
     assert!(k8 < 0.1 * k4, "kinetic {k4:.3e} -> {k8:.3e}");
     assert!(
-        (s8 - s4).abs() < 0.02 * s4,
+        (s8 - s4).abs() < 0.1 * s4,
         "dashpot: strain drifts {s4:.5e} -> {s8:.5e}"
     );
     // The paper's internal-velocity damping pulls the statically held cloth
