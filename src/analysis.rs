@@ -102,19 +102,29 @@ pub fn lanczos_max(
     eig.eigenvalues.iter().cloned().fold(f64::NEG_INFINITY, f64::max)
 }
 
-/// Default ωΔt of `dt: "auto"` per scheme: a fraction of the largest stable
-/// ωΔt measured by `drape stress` on the drum (see README "Stability"), chosen
-/// so the energy error stays below 1e-3 over the paper's runs. RK4 keeps the
-/// paper's μΔt = 0.1.
+/// Default ωΔt of `dt: "auto"` per scheme, from `drape stress
+/// scenes/drum.json --periods 50` (docs/analysis.md §2): the smaller of half
+/// the measured stable ωΔt and the measured largest ωΔt keeping the energy
+/// error under 1e-3 over the run, rounded down to one significant digit.
+/// Measured (stable / energy): Euler 0.032 / < 0.01, Heun 0.53 / 0.23,
+/// RK4 2.85 / 1.00, symplectic Euler 2.00 / 0.066, Verlet 2.00 / 1.00,
+/// Yoshida4 1.58 / 1.57, rk45 ≥ 64 / ≥ 64, implicit Euler ≥ 64 / < 0.01.
+/// Exceptions: RK4 keeps the paper's μΔt = 0.1, an accuracy choice (relative
+/// error 2e-7 on the drum over 1 s, docs §3) well inside both limits; Euler
+/// and implicit Euler never meet the energy bound, so they keep the smallest
+/// step searched (0.01, Euler) and a cheap stiff step (0.5, implicit); rk45
+/// sub-steps to its own tolerance, and its cost stops falling above ωΔt ≈ 1
+/// (docs §3), so 1.0. Heun's 0.2 is capped at 0.1, the largest ωΔt that
+/// `World::dt_limit_for` accepts for Euler and Heun.
 pub fn default_omega_dt(scheme: Scheme) -> f64 {
     match scheme {
         Scheme::Euler => 0.01,
-        Scheme::Heun => 0.05,
+        Scheme::Heun => 0.1,
         Scheme::Rk4 => 0.1,
-        Scheme::SymplecticEuler => 0.1,
-        Scheme::Verlet => 0.2,
-        Scheme::Yoshida4 => 0.3,
-        Scheme::Rk45 => 0.5,
+        Scheme::SymplecticEuler => 0.06,
+        Scheme::Verlet => 0.9,
+        Scheme::Yoshida4 => 0.7,
+        Scheme::Rk45 => 1.0,
         Scheme::ImplicitEuler => 0.5,
     }
 }

@@ -12,6 +12,10 @@
 pub trait Dynamics {
     /// Length of `x` (and of `v`).
     fn len(&self) -> usize;
+    /// True for an empty system.
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
     /// dx/dt. Most systems return `v`; a prescribed external velocity field
     /// adds to it (the impulse method, SPEC §3).
     fn velocity(&mut self, t: f64, x: &[f64], v: &[f64], dx: &mut [f64]);

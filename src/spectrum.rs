@@ -61,7 +61,7 @@ pub fn record(session: &mut Session, probe: usize, steps: u64, every: u64) -> Pr
 /// amplitude A on a bin shows as A. Returns (frequencies in Hz, amplitudes).
 pub fn amplitude_spectrum(signal: &[f64], dt: f64) -> (Vec<f64>, Vec<f64>) {
     let n = signal.len();
-    if n < 2 || !(dt > 0.0) {
+    if n < 2 || dt.is_nan() || dt <= 0.0 {
         return (Vec::new(), Vec::new());
     }
     let mean = signal.iter().sum::<f64>() / n as f64;
@@ -231,7 +231,7 @@ pub fn plot_lines(
         x0 = x0.min(v.x);
         x1 = x1.max(v.x);
     }
-    if !(x0 < x1) || !(y0 <= y1) {
+    if !x0.is_finite() || !x1.is_finite() || x0 >= x1 || !y0.is_finite() || !y1.is_finite() || y0 > y1 {
         return Err("nothing to plot".into());
     }
     let pad = ((y1 - y0) * 0.05).max(1e-12);

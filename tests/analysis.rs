@@ -135,19 +135,19 @@ fn the_guard_catches_every_stress_blow_up_and_no_nan_reaches_an_output() {
             }
         }
     }
-    // Raising k and Δt ×10 together multiplies ωΔt by 31.6: every explicit
-    // scheme with a finite imaginary-axis limit must blow up and be caught.
-    for scheme in [
-        Scheme::Heun,
-        Scheme::Rk4,
-        Scheme::SymplecticEuler,
-        Scheme::Verlet,
-        Scheme::Yoshida4,
-    ] {
+    // Raising k and Δt ×10 together multiplies ωΔt by 31.6: every scheme
+    // whose default step then exceeds its imaginary-axis limit must blow up
+    // and be caught (Euler and Heun have limit 0).
+    let factor = 10.0 * 10f64.sqrt();
+    for scheme in Scheme::ALL {
+        let h = drape::analysis::default_omega_dt(scheme) * factor;
+        if h <= scheme.imaginary_axis_limit() || scheme == Scheme::Euler {
+            continue;
+        }
         let r = stress::run_case(&sc, Case::KAndDtTimes10, scheme, 240);
         assert!(
             !r.stable && r.trip.is_some(),
-            "{scheme:?}: blow-up not caught: {r:?}"
+            "{scheme:?} at ωΔt {h}: blow-up not caught: {r:?}"
         );
         assert!(r.steps < 240, "{scheme:?}: ran to the end while unstable");
     }
@@ -194,4 +194,38 @@ fn one_and_two_threads_give_the_same_bits() {
         );
         assert!(a.x != sc.mesh.positions, "the state moved");
     }
+}
+
+#[test]
+fn scheme_auto_meets_its_tolerance_on_the_drum_more_cheaply_than_rk4_at_0_1() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/drum.json");
+    let text = std::fs::read_to_string(&path).unwrap().replace(
+        r#""integrator": {"scheme": "rk4", "dt": "auto", "omega_dt": 0.1}"#,
+        r#""integrator": {"scheme": "auto", "tolerance": 1e-6}"#,
+    );
+    let sc = scene::parse_str(&text, "drum-auto", Path::new(".")).unwrap();
+    assert_eq!(sc.dt, scene::DtChoice::Tolerance { tolerance: 1e-6 });
+    let built = scene::build(&sc);
+    let (scheme, omega_dt) = (
+        built.world.params.scheme,
+        built.world.params.dt * built.world.omega_max(),
+    );
+    let (s6, h6) = scene::choose_for_tolerance(1e-6);
+    assert_eq!(scheme, s6);
+    assert!(
+        (omega_dt / h6 - 1.0).abs() < 1e-12,
+        "ωΔt {omega_dt} vs chosen {h6}"
+    );
+    // Measure it: error against the RK4 reference over 0.3 s.
+    let wp = drape::bench::WorkPrecision::new(&sc, 0.3);
+    let chosen = wp.point(scheme, omega_dt);
+    let paper = wp.point(Scheme::Rk4, 0.1);
+    assert!(chosen.stable && chosen.error <= 1e-6, "{chosen:?}");
+    assert!(
+        chosen.evals < paper.evals,
+        "auto {chosen:?} vs RK4 at 0.1 {paper:?}"
+    );
+    // A looser tolerance never costs more.
+    let (s3, h3) = scene::choose_for_tolerance(1e-3);
+    assert!(s3.evals_per_step() as f64 / h3 <= scheme.evals_per_step() as f64 / omega_dt);
 }
