@@ -366,12 +366,32 @@ impl World {
         if self.ext_u0.len() == n3 {
             u.copy_from_slice(&self.ext_u0);
         }
+        let (decay, ramp) = self.external_decay(t);
+        for i in 0..n3 {
+            u[i] *= decay;
+        }
         if self.ext_a.len() == n3 {
             for i in 0..n3 {
-                u[i] += self.ext_a[i] * (t - self.ext_t0);
+                u[i] += self.ext_a[i] * ramp;
             }
         }
         u
+    }
+
+    /// The external velocity evolves as du/dt = a_ext − c u (c the air drag,
+    /// an external force, so a freely falling cloth has w = u and is not
+    /// damped): u(t) = u0 · decay + a_ext · ramp with decay = e^{−c τ},
+    /// ramp = (1 − e^{−c τ}) / c (= τ without drag), τ = t − t0.
+    #[inline]
+    fn external_decay(&self, t: f64) -> (f64, f64) {
+        let tau = t - self.ext_t0;
+        match self.drive.air_drag {
+            Some(c) if c > 0.0 => {
+                let e = (-c * tau).exp();
+                (e, -(-c * tau).exp_m1() / c)
+            }
+            _ => (1.0, tau),
+        }
     }
 
     /// Adds an external impulse (per unit mass, m/s) to vertex `v`: it changes
@@ -715,15 +735,15 @@ impl Dynamics for ClothRhs<'_> {
                 }
             }
         } else if p.kappa > 0.0 {
-            let dtu = t - world.ext_t0;
+            let (decay, ramp) = world.external_decay(t);
             let uniform_kappa = world.topo.kappa_scale.iter().all(|&s| s == 1.0);
             for i in 0..n3 {
                 let mut u = 0.0;
                 if has_u {
-                    u += world.ext_u0[i];
+                    u += world.ext_u0[i] * decay;
                 }
                 if has_a {
-                    u += world.ext_a[i] * dtu;
+                    u += world.ext_a[i] * ramp;
                 }
                 let kappa = if uniform_kappa {
                     p.kappa
