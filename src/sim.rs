@@ -593,7 +593,8 @@ impl World {
         }
         let strain = model::max_strain(&self.topo.springs, &self.state.x);
         let finite = self.state.x.iter().chain(&self.state.w).all(|v| v.is_finite());
-        if !finite || !(strain <= STRAIN_LIMIT) {
+        // A NaN strain counts as exploded.
+        if !finite || strain.is_nan() || strain > STRAIN_LIMIT {
             self.trip = Some(if finite {
                 Trip::Exploded {
                     step: self.state.step,
