@@ -23,6 +23,7 @@ use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{any, get, post};
 use axum::{Json, Router};
+use bytes::Bytes;
 use futures_util::{SinkExt, StreamExt};
 use serde::Deserialize;
 use serde::de::DeserializeOwned;
@@ -156,6 +157,8 @@ pub async fn spawn(config: Config) -> Result<Server, ServerError> {
         clients: AtomicUsize::new(0),
         frames_sent: AtomicU64::new(0),
         frames_skipped: AtomicU64::new(0),
+        last_sent: std::sync::Mutex::new(Vec::new()),
+        next_client_id: AtomicU64::new(0),
     }));
     let app = router(state, &config)?;
     let listener = tokio::net::TcpListener::bind(config.addr)
@@ -216,6 +219,26 @@ struct Inner {
     clients: AtomicUsize,
     frames_sent: AtomicU64,
     frames_skipped: AtomicU64,
+    /// Per connected client: the publication number of the last frame it was
+    /// sent. Stats compare these with the latest to tell who lags.
+    last_sent: std::sync::Mutex<Vec<(u64, Arc<AtomicU64>)>>,
+    next_client_id: AtomicU64,
+}
+
+/// A client this many frames behind the latest counts as lagging.
+const LAG_FRAMES: u64 = 3;
+
+impl Inner {
+    /// (clients lagging by `LAG_FRAMES` or more, the largest lag in frames).
+    fn lagging(&self, latest_seq: u64) -> (usize, u64) {
+        let list = self.last_sent.lock().unwrap_or_else(|e| e.into_inner());
+        let lags = list
+            .iter()
+            .map(|(_, s)| latest_seq.saturating_sub(s.load(Ordering::Relaxed)));
+        lags.fold((0, 0), |(n, max), lag| {
+            (n + usize::from(lag >= LAG_FRAMES), max.max(lag))
+        })
+    }
 }
 
 fn router(state: AppState, config: &Config) -> Result<Router, ServerError> {
@@ -369,18 +392,48 @@ async fn json_errors(resp: Response) -> Response {
     out
 }
 
-/// `Json<T>` whose rejections (bad JSON 400, wrong shape 422 with the path,
-/// too large 413) are `ApiError`s.
+/// A JSON body whose every rejection is an `ApiError`: too large 413, not
+/// JSON 415/400, a value of the wrong kind or range 422 naming its path.
 struct ApiJson<T>(T);
 
 impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for ApiJson<T> {
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &S) -> Result<Self, ApiError> {
-        match Json::<T>::from_request(req, state).await {
-            Ok(Json(v)) => Ok(ApiJson(v)),
-            Err(rej) => Err(ApiError::new(rej.status(), rej.body_text())),
+        if let Some(ct) = req.headers().get(header::CONTENT_TYPE) {
+            let ct = ct.to_str().unwrap_or("");
+            if !(ct.starts_with("application/json") || ct.contains("+json")) {
+                return Err(ApiError::new(
+                    StatusCode::UNSUPPORTED_MEDIA_TYPE,
+                    format!("expected content-type application/json (got {ct:?})"),
+                ));
+            }
         }
+        let bytes = Bytes::from_request(req, state)
+            .await
+            .map_err(|rej| ApiError::new(rej.status(), rej.body_text()))?;
+        let de = &mut serde_json::Deserializer::from_slice(&bytes);
+        let value = serde_path_to_error::deserialize(&mut *de).map_err(json_error)?;
+        de.end()
+            .map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, format!("invalid JSON: {e}")))?;
+        Ok(ApiJson(value))
+    }
+}
+
+/// Malformed JSON is a 400; a well-formed body with a bad value (wrong type,
+/// unknown field, a number beyond f64) is a 422 naming the field's path.
+fn json_error(e: serde_path_to_error::Error<serde_json::Error>) -> ApiError {
+    use serde_json::error::Category;
+    let path = e.path().to_string();
+    let path = if path == "." { "(root)".to_string() } else { path };
+    let inner = e.into_inner();
+    let msg = inner.to_string();
+    match inner.classify() {
+        Category::Data => ApiError::invalid(path, msg),
+        Category::Syntax if msg.contains("number out of range") => {
+            ApiError::invalid(path, format!("must be a finite number ({msg})"))
+        }
+        _ => ApiError::new(StatusCode::BAD_REQUEST, format!("invalid JSON: {msg}")),
     }
 }
 
@@ -716,6 +769,7 @@ async fn stats(State(app): State<AppState>) -> Json<Value> {
 }
 
 fn stats_json(inner: &Inner, s: &Stats) -> Value {
+    let lagging = inner.lagging(inner.runner.frames().borrow().seq);
     json!({
         "scene_gen": s.scene_gen,
         "time": s.time,
@@ -739,6 +793,8 @@ fn stats_json(inner: &Inner, s: &Stats) -> Value {
         "clients": inner.clients.load(Ordering::Relaxed),
         "frames_sent": inner.frames_sent.load(Ordering::Relaxed),
         "frames_skipped": inner.frames_skipped.load(Ordering::Relaxed),
+        "clients_lagging": lagging.0,
+        "max_frames_behind": lagging.1,
         "recording": s.recording.as_deref().map(file_name),
         "record_error": s.record_error,
     })
@@ -900,6 +956,13 @@ async fn ws_upgrade(ws: WebSocketUpgrade, State(app): State<AppState>) -> Respon
 async fn ws_client(socket: WebSocket, app: AppState) {
     let inner = &app.0;
     inner.clients.fetch_add(1, Ordering::Relaxed);
+    let id = inner.next_client_id.fetch_add(1, Ordering::Relaxed);
+    let sent_seq = Arc::new(AtomicU64::new(inner.runner.frames().borrow().seq));
+    inner
+        .last_sent
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .push((id, sent_seq.clone()));
     let (mut tx, mut rx) = socket.split();
     let mut frames = inner.runner.frames();
     let mut stats = inner.runner.stats_watch();
@@ -958,7 +1021,15 @@ async fn ws_client(socket: WebSocket, app: AppState) {
         if !send_or_stop(&mut tx, msg, &mut stop).await {
             break;
         }
+        if let Some(seq) = last_seq {
+            sent_seq.store(seq, Ordering::Relaxed);
+        }
     }
+    inner
+        .last_sent
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .retain(|(i, _)| *i != id);
     let _ = tokio::time::timeout(Duration::from_secs(1), tx.close()).await;
     inner.clients.fetch_sub(1, Ordering::Relaxed);
 }

@@ -1,0 +1,897 @@
+//! The live server against its contract (DESIGN.md: REST table, WebSocket
+//! bytes): a real server on a free loopback port, real HTTP (reqwest) and
+//! WebSocket (tokio-tungstenite) clients. Servers start paused wherever the
+//! test can drive the simulation by manual steps instead of waiting.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Duration;
+
+use futures_util::StreamExt;
+use reqwest::StatusCode;
+use serde_json::{Value, json};
+use tokio::net::TcpStream;
+use tokio_tungstenite::tungstenite::Message;
+use tokio_tungstenite::{MaybeTlsStream, WebSocketStream};
+
+use drape::frame::{self, Decoded};
+use drape::runner::{Pacing, RunnerOptions};
+use drape::server::{self, Config, Server};
+
+/// Timing-sensitive tests take this exclusively; the others share it, so the
+/// stalled-client measurement does not compete with other test servers.
+static MACHINE: tokio::sync::RwLock<()> = tokio::sync::RwLock::const_new(());
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn scratch_dir(tag: &str) -> PathBuf {
+    static N: AtomicUsize = AtomicUsize::new(0);
+    let d = std::env::temp_dir().join(format!(
+        "drape-server-test-{}-{tag}-{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    ));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+struct Harness {
+    server: Server,
+    base: String,
+    http: reqwest::Client,
+    recordings: PathBuf,
+}
+
+impl Harness {
+    async fn start(scene: &str, running: bool, pacing: Pacing) -> Self {
+        let mut cfg = Config::new(
+            root().join("scenes"),
+            root().join("scenes").join(format!("{scene}.json")),
+        );
+        cfg.runner = RunnerOptions { running, pacing };
+        cfg.recordings_dir = scratch_dir("rec");
+        let recordings = cfg.recordings_dir.clone();
+        let server = server::spawn(cfg).await.expect("server starts");
+        let base = format!("http://{}", server.addr);
+        Self {
+            server,
+            base,
+            http: reqwest::Client::new(),
+            recordings,
+        }
+    }
+
+    /// Paused drum: manual stepping only.
+    async fn paused() -> Self {
+        Self::start("drum", false, Pacing::RealTime).await
+    }
+
+    fn addr(&self) -> SocketAddr {
+        self.server.addr
+    }
+
+    async fn get(&self, path: &str) -> (StatusCode, Value) {
+        let r = self
+            .http
+            .get(format!("{}{path}", self.base))
+            .send()
+            .await
+            .expect("GET");
+        let status = r.status();
+        (status, r.json().await.expect("JSON answer"))
+    }
+
+    async fn send(&self, method: reqwest::Method, path: &str, body: Value) -> (StatusCode, Value) {
+        let r = self
+            .http
+            .request(method, format!("{}{path}", self.base))
+            .json(&body)
+            .send()
+            .await
+            .expect("request");
+        let status = r.status();
+        (status, r.json().await.expect("JSON answer"))
+    }
+
+    async fn post(&self, path: &str, body: Value) -> (StatusCode, Value) {
+        self.send(reqwest::Method::POST, path, body).await
+    }
+
+    async fn patch(&self, body: Value) -> (StatusCode, Value) {
+        self.send(reqwest::Method::PATCH, "/api/params", body).await
+    }
+
+    async fn control(&self, body: Value) -> Value {
+        let (s, v) = self.post("/api/control", body).await;
+        assert_eq!(s, StatusCode::OK, "{v}");
+        v
+    }
+
+    async fn step(&self, n: u64) -> Value {
+        self.control(json!({"action": "step", "steps": n})).await
+    }
+
+    async fn ws(&self) -> Ws {
+        let (ws, _) = tokio_tungstenite::connect_async(format!("ws://{}/ws", self.addr()))
+            .await
+            .expect("WebSocket connects");
+        ws
+    }
+
+    async fn stop(self) {
+        self.server.shutdown().await.expect("clean shutdown");
+        let _ = std::fs::remove_dir_all(&self.recordings);
+    }
+}
+
+type Ws = WebSocketStream<MaybeTlsStream<TcpStream>>;
+
+/// The next binary message, decoded and checked against the byte contract;
+/// text messages are collected into `texts`.
+async fn next_frame_with(ws: &mut Ws, texts: &mut Vec<Value>) -> (Vec<u8>, Decoded) {
+    loop {
+        let msg = tokio::time::timeout(Duration::from_secs(60), ws.next())
+            .await
+            .expect("a message within 60 s")
+            .expect("stream open")
+            .expect("valid message");
+        match msg {
+            Message::Binary(b) => {
+                let d = frame::decode(&b).expect("a positions frame");
+                return (b.to_vec(), d);
+            }
+            Message::Text(t) => texts.push(serde_json::from_str(&t).expect("text messages are JSON")),
+            _ => {}
+        }
+    }
+}
+
+async fn next_frame(ws: &mut Ws) -> Decoded {
+    next_frame_with(ws, &mut Vec::new()).await.1
+}
+
+/// Frames until one has `pred` true.
+async fn frame_where(ws: &mut Ws, pred: impl Fn(&Decoded) -> bool) -> Decoded {
+    loop {
+        let d = next_frame(ws).await;
+        if pred(&d) {
+            return d;
+        }
+    }
+}
+
+fn n_verts_of(scene: &str) -> usize {
+    let s = drape::scene::load(&root().join("scenes").join(format!("{scene}.json"))).unwrap();
+    s.mesh.n_verts()
+}
+
+fn small_grid(name: &str) -> Value {
+    json!({
+        "name": name,
+        "mesh": {"kind": "grid", "size": [1.0, 1.0], "cells": [8, 8]},
+        "material": {"model": "fabric", "k": 500, "m": 0.01},
+        "pin": {"edge": "top"},
+        "drive": {"gravity": [0, 0, -9.81]},
+        "integrator": {"scheme": "verlet", "dt": "auto"},
+        "output": {"fps": 60}
+    })
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn health_and_scene_list() {
+    let _g = MACHINE.read().await;
+    let h = Harness::paused().await;
+    assert_eq!(
+        h.get("/api/health").await,
+        (StatusCode::OK, json!({"status": "ok"}))
+    );
+    let (s, list) = h.get("/api/scenes").await;
+    assert_eq!(s, StatusCode::OK);
+    let names: Vec<&str> = list
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    assert!(names.contains(&"drum") && names.contains(&"hanging"), "{names:?}");
+    let (s, scene) = h.get("/api/scene").await;
+    assert_eq!(s, StatusCode::OK);
+    assert_eq!(scene["name"], "drum");
+    assert_eq!(scene["scene_gen"], 0);
+    assert_eq!(scene["n_verts"], n_verts_of("drum"));
+    assert!(!scene["triangles"].as_array().unwrap().is_empty());
+    assert_eq!(scene["params"]["scheme"], "rk4");
+    let (_, unknown) = h.get("/api/nothing-here").await;
+    assert!(unknown["error"].is_string());
+    h.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn frames_follow_the_byte_contract_and_move() {
+    let _g = MACHINE.read().await;
+    let h = Harness::paused().await;
+    let n = n_verts_of("drum");
+    let mut ws = h.ws().await;
+    // A new client gets the current frame right away.
+    let (bytes, first) = next_frame_with(&mut ws, &mut Vec::new()).await;
+    assert_eq!(u32::from_le_bytes(bytes[0..4].try_into().unwrap()), 1, "kind");
+    assert_eq!(
+        u32::from_le_bytes(bytes[4..8].try_into().unwrap()),
+        0,
+        "scene_gen"
+    );
+    assert_eq!(u64::from_le_bytes(bytes[8..16].try_into().unwrap()), first.step);
+    assert_eq!(
+        f64::from_le_bytes(bytes[16..24].try_into().unwrap()),
+        first.sim_time
+    );
+    assert_eq!(
+        u32::from_le_bytes(bytes[24..28].try_into().unwrap()) as usize,
+        n,
+        "n_verts"
+    );
+    assert_eq!(bytes.len(), 28 + 12 * n);
+    assert_eq!(first.step, 0);
+
+    // Manual steps: exactly that many, and the cloth moved.
+    let st = h.step(25).await;
+    assert_eq!(st["steps"], 25);
+    let after = frame_where(&mut ws, |d| d.step == 25).await;
+    let dt = st["dt"].as_f64().unwrap();
+    assert!((after.sim_time - 25.0 * dt).abs() < 1e-12);
+    assert_ne!(after.positions, first.positions, "positions move after steps");
+
+    // Play: frames keep coming, with increasing steps and moving positions.
+    h.control(json!({"action": "play"})).await;
+    let a = frame_where(&mut ws, |d| d.step > 25).await;
+    let b = frame_where(&mut ws, |d| d.step > a.step).await;
+    assert_ne!(a.positions, b.positions);
+    let (_, stats) = h.get("/api/stats").await;
+    assert_eq!(stats["running"], true);
+    for key in ["time", "steps", "steps_per_second", "omega_max", "dt", "stable"] {
+        assert!(!stats[key].is_null(), "stats.{key}");
+    }
+    for key in ["kinetic", "potential", "total"] {
+        assert!(stats["energy"][key].is_f64(), "stats.energy.{key}");
+    }
+    // Pause stops the stream at one step.
+    let paused = h.control(json!({"action": "pause"})).await;
+    assert_eq!(paused["running"], false);
+    let at = paused["steps"].as_u64().unwrap();
+    frame_where(&mut ws, |d| d.step == at).await;
+    assert_eq!(h.get("/api/stats").await.1["steps"], at);
+    // Reset goes back to t = 0 and the first frame.
+    h.control(json!({"action": "reset"})).await;
+    let r = frame_where(&mut ws, |d| d.step == 0).await;
+    assert_eq!(r.positions, first.positions);
+    h.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn load_by_name_and_inline() {
+    let _g = MACHINE.read().await;
+    let h = Harness::paused().await;
+    let mut ws = h.ws().await;
+    next_frame(&mut ws).await;
+
+    let (s, v) = h.post("/api/scene", json!({"name": "hanging"})).await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    assert_eq!(v["name"], "hanging");
+    assert_eq!(v["scene_gen"], 1);
+    assert_eq!(v["n_verts"], n_verts_of("hanging"));
+    let mut texts = Vec::new();
+    let (_, f) = next_frame_with(&mut ws, &mut texts).await;
+    assert_eq!(f.scene_gen, 1);
+    assert_eq!(f.positions.len(), 3 * n_verts_of("hanging"));
+    assert!(
+        texts.iter().any(|t| t["type"] == "scene" && t["scene_gen"] == 1),
+        "a scene message precedes the new scene's frames: {texts:?}"
+    );
+
+    // The ".json" suffix is accepted too.
+    assert_eq!(
+        h.post("/api/scene", json!({"name": "drum.json"})).await.0,
+        StatusCode::OK
+    );
+
+    let (s, v) = h.post("/api/scene", json!({"scene": small_grid("tiny")})).await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    assert_eq!(v["name"], "tiny");
+    assert_eq!(v["scene_gen"], 3);
+    assert_eq!(v["n_verts"], 81);
+    assert_eq!(v["params"]["scheme"], "verlet");
+    assert!(v["stages"].as_array().unwrap().iter().any(|s| s == "gravity"));
+    let f = frame_where(&mut ws, |d| d.scene_gen == 3).await;
+    assert_eq!(f.positions.len(), 3 * 81);
+    h.step(10).await;
+    let f = frame_where(&mut ws, |d| d.scene_gen == 3 && d.step == 10).await;
+    assert!(f.positions.iter().all(|p| p.is_finite()));
+    h.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_scenes_are_refused_and_the_running_one_kept() {
+    let _g = MACHINE.read().await;
+    let h = Harness::paused().await;
+    h.step(5).await;
+
+    // Unknown name: 404.
+    let (s, v) = h.post("/api/scene", json!({"name": "no_such_scene"})).await;
+    assert_eq!(s, StatusCode::NOT_FOUND, "{v}");
+    assert!(v["error"].as_str().unwrap().contains("no_such_scene"));
+
+    // Traversal and paths: 400.
+    for name in [
+        "../scenes/drum",
+        "..",
+        "/etc/passwd",
+        "scenes/drum",
+        "a\\b",
+        "..drum",
+        "",
+        "dr um",
+    ] {
+        let (s, v) = h.post("/api/scene", json!({"name": name})).await;
+        assert_eq!(s, StatusCode::BAD_REQUEST, "{name:?}: {v}");
+        assert_eq!(v["field"], "name");
+    }
+    let (s, _) = h
+        .post(
+            "/api/scene",
+            json!({"scene": {"name": "x", "mesh": {"kind": "obj", "path": "../../etc/passwd"}}}),
+        )
+        .await;
+    assert_eq!(s, StatusCode::BAD_REQUEST);
+
+    // Invalid inline scenes: 422 with the field path, like the CLI.
+    let mut negative = small_grid("bad");
+    negative["material"]["k"] = json!(-5);
+    let mut unknown = small_grid("bad");
+    unknown["mesh"]["colour"] = json!("red");
+    let mut wrong_type = small_grid("bad");
+    wrong_type["mesh"]["cells"] = json!("many");
+    for (scene, field) in [
+        (negative, "material.k"),
+        (unknown, "mesh"),
+        (wrong_type, "mesh"),
+        (json!({"name": "x"}), "(root)"),
+    ] {
+        let (s, v) = h.post("/api/scene", json!({ "scene": scene })).await;
+        assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{v}");
+        let got = v["field"].as_str().unwrap();
+        assert!(
+            got.starts_with(field),
+            "field {got:?} should start with {field:?}: {v}"
+        );
+        assert!(v["error"].as_str().unwrap().contains(got), "{v}");
+    }
+    // Neither or both keys.
+    assert_eq!(
+        h.post("/api/scene", json!({})).await.0,
+        StatusCode::UNPROCESSABLE_ENTITY
+    );
+    assert_eq!(
+        h.post("/api/scene", json!({"name": "drum", "scene": small_grid("x")}))
+            .await
+            .0,
+        StatusCode::UNPROCESSABLE_ENTITY
+    );
+    assert_eq!(
+        h.post("/api/scene", json!({"name": 7})).await.0,
+        StatusCode::UNPROCESSABLE_ENTITY
+    );
+
+    // Nothing changed.
+    let (_, scene) = h.get("/api/scene").await;
+    assert_eq!(scene["name"], "drum");
+    assert_eq!(scene["scene_gen"], 0);
+    assert_eq!(h.get("/api/stats").await.1["steps"], 5);
+    h.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn each_parameter_change_takes_effect() {
+    let _g = MACHINE.read().await;
+    let h = Harness::paused().await;
+    let mut ws = h.ws().await;
+    next_frame(&mut ws).await;
+    let (_, p0) = h.get("/api/params").await;
+    for key in ["k", "m", "kappa", "dt", "scheme", "omega_max", "dt_limit"] {
+        assert!(!p0[key].is_null(), "params.{key}");
+    }
+    let omega0 = p0["omega_max"].as_f64().unwrap();
+    let rel = |a: f64, b: f64| ((a - b) / b).abs();
+
+    // k × 4 doubles ω_max (and halves the Δt limit).
+    let (s, p) = h.patch(json!({"k": 4000.0})).await;
+    assert_eq!(s, StatusCode::OK, "{p}");
+    assert_eq!(p["k"], 4000.0);
+    assert!(rel(p["omega_max"].as_f64().unwrap(), 2.0 * omega0) < 1e-9);
+    assert!(
+        rel(
+            h.get("/api/stats").await.1["omega_max"].as_f64().unwrap(),
+            2.0 * omega0
+        ) < 1e-9
+    );
+
+    // m × 4 brings it back.
+    let (s, p) = h.patch(json!({"m": 2.5})).await;
+    assert_eq!(s, StatusCode::OK, "{p}");
+    assert_eq!(p["m"], 2.5);
+    assert!(rel(p["omega_max"].as_f64().unwrap(), omega0) < 1e-9);
+
+    // κ > 0 adds the damping stage.
+    let (s, p) = h.patch(json!({"kappa": 0.3})).await;
+    assert_eq!(s, StatusCode::OK, "{p}");
+    assert_eq!(p["kappa"], 0.3);
+    let stages = h.get("/api/scene").await.1["stages"].clone();
+    assert!(
+        stages.as_array().unwrap().iter().any(|s| s == "damping"),
+        "{stages}"
+    );
+
+    // Δt: stats and frames show it.
+    let (s, p) = h.patch(json!({"dt": 5e-4})).await;
+    assert_eq!(s, StatusCode::OK, "{p}");
+    assert_eq!(p["dt"], 5e-4);
+    assert_eq!(h.get("/api/stats").await.1["dt"], 5e-4);
+    h.step(10).await;
+    let f = frame_where(&mut ws, |d| d.step == 10).await;
+    assert!((f.sim_time - 10.0 * 5e-4).abs() < 1e-12, "{}", f.sim_time);
+
+    // Scheme.
+    let (s, p) = h.patch(json!({"scheme": "verlet"})).await;
+    assert_eq!(s, StatusCode::OK, "{p}");
+    assert_eq!(p["scheme"], "verlet");
+    let stages = h.get("/api/scene").await.1["stages"].clone();
+    assert!(
+        stages.as_array().unwrap().iter().any(|s| s == "integrate:verlet"),
+        "{stages}"
+    );
+    h.step(4).await;
+    frame_where(&mut ws, |d| d.step == 14).await;
+
+    // Several at once apply together.
+    let (s, p) = h.patch(json!({"k": 1000.0, "m": 0.625, "scheme": "rk4"})).await;
+    assert_eq!(s, StatusCode::OK, "{p}");
+    assert_eq!(
+        (p["k"].as_f64(), p["m"].as_f64(), p["scheme"].as_str()),
+        (Some(1000.0), Some(0.625), Some("rk4"))
+    );
+    h.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_invalid_value_is_a_422_and_changes_nothing() {
+    let _g = MACHINE.read().await;
+    let h = Harness::paused().await;
+    h.step(3).await;
+    let (_, before) = h.get("/api/params").await;
+    let limit = before["dt_limit"].as_f64().unwrap();
+    let cases = [
+        (r#"{"k": 0}"#, "k"),
+        (r#"{"k": -1}"#, "k"),
+        (r#"{"k": "stiff"}"#, "k"),
+        (r#"{"k": true}"#, "k"),
+        (r#"{"k": 1e400}"#, "k"),
+        (r#"{"m": 0}"#, "m"),
+        (r#"{"m": -0.5}"#, "m"),
+        (r#"{"m": -1e400}"#, "m"),
+        (r#"{"kappa": -0.1}"#, "kappa"),
+        (r#"{"kappa": 1e999}"#, "kappa"),
+        (r#"{"kappa": [1]}"#, "kappa"),
+        (r#"{"dt": 0}"#, "dt"),
+        (r#"{"dt": -1e-3}"#, "dt"),
+        (r#"{"dt": 1e400}"#, "dt"),
+        (r#"{"scheme": "leapfrog2000"}"#, "scheme"),
+        (r#"{"scheme": 4}"#, "scheme"),
+        (r#"{"stiffness": 10}"#, "stiffness"),
+        // Valid alone, but together they break the limit: refused as a whole.
+        (r#"{"k": 2000, "dt": 0.02}"#, "dt"),
+        // k up by 10⁴ pushes the running Δt past the new limit.
+        (r#"{"k": 1e7}"#, "dt"),
+    ];
+    for (body, field) in cases {
+        let r = h
+            .http
+            .patch(format!("{}/api/params", h.base))
+            .header("content-type", "application/json")
+            .body(body)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), StatusCode::UNPROCESSABLE_ENTITY, "{body}");
+        let v: Value = r.json().await.unwrap();
+        let msg = v["error"].as_str().unwrap();
+        assert!(msg.contains(field), "{body}: {msg}");
+    }
+    // The unstable Δt names the limit.
+    let (s, v) = h.patch(json!({"dt": limit * 1.01})).await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(v["field"], "dt");
+    let msg = v["error"].as_str().unwrap();
+    assert!(
+        msg.contains("stability limit") && msg.contains(&format!("{limit:.6e}")),
+        "{msg}"
+    );
+    // Just under the limit is accepted.
+    let (s, v) = h.patch(json!({"dt": limit * 0.99})).await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    h.patch(json!({"dt": before["dt"]})).await;
+
+    // Malformed JSON is a 400; a wrong content type a 415; all JSON errors.
+    let r = h
+        .http
+        .patch(format!("{}/api/params", h.base))
+        .header("content-type", "application/json")
+        .body("{\"k\": ")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::BAD_REQUEST);
+    assert!(r.json::<Value>().await.unwrap()["error"].is_string());
+    let r = h
+        .http
+        .patch(format!("{}/api/params", h.base))
+        .header("content-type", "text/plain")
+        .body("{}")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::UNSUPPORTED_MEDIA_TYPE);
+
+    // Control commands too.
+    for body in [
+        json!({"action": "jump"}),
+        json!({"action": "step", "steps": 0}),
+        json!({"action": "step", "steps": 1_000_000_000u64}),
+        json!({"action": "step", "steps": -1}),
+        json!({"action": "play", "pacing": "warp"}),
+        json!({"action": "pause", "steps": 3}),
+        json!({"steps": 3}),
+    ] {
+        let (s, v) = h.post("/api/control", body.clone()).await;
+        assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{body}: {v}");
+    }
+
+    // Nothing changed, and the simulation still runs.
+    let (_, after) = h.get("/api/params").await;
+    assert_eq!(after, before);
+    assert_eq!(h.step(2).await["steps"], 5);
+    h.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn body_limit_and_method_errors_are_json() {
+    let _g = MACHINE.read().await;
+    let h = Harness::paused().await;
+    let big = format!("{{\"name\": \"{}\"}}", "x".repeat(server::BODY_LIMIT + 10));
+    let r = h
+        .http
+        .post(format!("{}/api/scene", h.base))
+        .header("content-type", "application/json")
+        .body(big)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::PAYLOAD_TOO_LARGE);
+    assert!(r.json::<Value>().await.unwrap()["error"].is_string());
+    // Without a Content-Length (chunked) the limit holds while reading.
+    let (status, body) = chunked_post(h.addr(), "/api/control", server::BODY_LIMIT + 4096).await;
+    assert_eq!(status, 413, "{body}");
+    assert!(body.contains("\"error\""), "{body}");
+
+    let r = h
+        .http
+        .delete(format!("{}/api/params", h.base))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::METHOD_NOT_ALLOWED);
+    assert!(r.json::<Value>().await.unwrap()["error"].is_string());
+    assert_eq!(h.get("/api/health").await.0, StatusCode::OK);
+    h.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn recordings_names_are_checked() {
+    let _g = MACHINE.read().await;
+    let h = Harness::paused().await;
+    let (s, list) = h.get("/api/recordings").await;
+    assert_eq!(s, StatusCode::OK);
+    assert_eq!(list, json!([]));
+    for name in [
+        "..%2F..%2Fetc%2Fpasswd",
+        "..%2F",
+        "x.txt",
+        "%2Fetc%2Fpasswd.rrd",
+        "a%5Cb.rrd",
+    ] {
+        let r = h
+            .http
+            .get(format!("{}/api/recordings/{name}", h.base))
+            .send()
+            .await
+            .unwrap();
+        let (s, url) = (r.status(), r.url().to_string());
+        let v = r.text().await.unwrap();
+        assert_eq!(s, StatusCode::BAD_REQUEST, "{name} ({url}): {v}");
+        assert!(v.contains("\"field\":\"name\""), "{v}");
+    }
+    let (s, _) = h.get("/api/recordings/missing.rrd").await;
+    assert_eq!(s, StatusCode::NOT_FOUND);
+    let (s, _) = h.post("/api/record", json!({"action": "rewind"})).await;
+    assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY);
+    let (s, _) = h
+        .post("/api/record", json!({"action": "start", "path": "/tmp/x.rrd"}))
+        .await;
+    assert_eq!(
+        s,
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "a client never chooses the path"
+    );
+    h.stop().await;
+}
+
+#[cfg(feature = "rerun")]
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn recording_start_stop_list_download() {
+    let _g = MACHINE.read().await;
+    let h = Harness::paused().await;
+    let (s, v) = h.post("/api/record", json!({"action": "stop"})).await;
+    assert_eq!(s, StatusCode::CONFLICT, "{v}");
+    let (s, v) = h.post("/api/record", json!({"action": "start"})).await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    let file = v["file"].as_str().unwrap().to_string();
+    assert!(file.starts_with("drum-") && file.ends_with("Z.rrd"), "{file}");
+    let (s, _) = h.post("/api/record", json!({"action": "start"})).await;
+    assert_eq!(s, StatusCode::CONFLICT);
+    assert_eq!(h.get("/api/stats").await.1["recording"], file.as_str());
+    h.step(30).await;
+    h.patch(json!({"k": 1500.0})).await;
+    h.step(30).await;
+    let (s, v) = h.post("/api/record", json!({"action": "stop"})).await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    assert_eq!(v["file"], file.as_str());
+    let (_, list) = h.get("/api/recordings").await;
+    assert_eq!(list[0]["name"], file.as_str());
+    assert!(list[0]["bytes"].as_u64().unwrap() > 0);
+    let r = h
+        .http
+        .get(format!("{}/api/recordings/{file}", h.base))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::OK);
+    let bytes = r.bytes().await.unwrap();
+    assert_eq!(bytes.len() as u64, list[0]["bytes"].as_u64().unwrap());
+    assert_eq!(bytes, std::fs::read(h.recordings.join(&file)).unwrap());
+    h.stop().await;
+}
+
+#[cfg(not(feature = "rerun"))]
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn recording_without_the_feature_says_so() {
+    let _g = MACHINE.read().await;
+    let h = Harness::paused().await;
+    let (s, v) = h.post("/api/record", json!({"action": "start"})).await;
+    assert_eq!(s, StatusCode::NOT_FOUND);
+    assert!(v["error"].as_str().unwrap().contains("rerun"), "{v}");
+    h.stop().await;
+}
+
+/// POSTs `len` bytes of spaces with chunked transfer encoding (no
+/// Content-Length) over a raw connection; returns the status and body.
+async fn chunked_post(addr: SocketAddr, path: &str, len: usize) -> (u16, String) {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut s = TcpStream::connect(addr).await.unwrap();
+    let head = format!(
+        "POST {path} HTTP/1.1\r\nhost: {addr}\r\ncontent-type: application/json\r\n\
+         transfer-encoding: chunked\r\nconnection: close\r\n\r\n"
+    );
+    s.write_all(head.as_bytes()).await.unwrap();
+    let chunk = vec![b' '; 16 * 1024];
+    let mut sent = 0;
+    while sent < len {
+        let frame = [
+            format!("{:x}\r\n", chunk.len()).into_bytes(),
+            chunk.clone(),
+            b"\r\n".to_vec(),
+        ]
+        .concat();
+        // The server may answer and close before it has read everything.
+        if s.write_all(&frame).await.is_err() {
+            break;
+        }
+        sent += chunk.len();
+    }
+    let _ = s.write_all(b"0\r\n\r\n").await;
+    let mut out = Vec::new();
+    let _ = tokio::time::timeout(Duration::from_secs(10), s.read_to_end(&mut out)).await;
+    let text = String::from_utf8_lossy(&out).into_owned();
+    let status = text
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0);
+    (status, text)
+}
+
+/// A WebSocket client that completes the handshake and then never reads,
+/// with a tiny receive buffer so the server's sends back up quickly.
+async fn stalled_client(addr: SocketAddr) -> Ws {
+    let sock = tokio::net::TcpSocket::new_v4().unwrap();
+    sock.set_recv_buffer_size(4096).unwrap();
+    let stream = sock.connect(addr).await.unwrap();
+    let (ws, _) = tokio_tungstenite::client_async(format!("ws://{addr}/ws"), MaybeTlsStream::Plain(stream))
+        .await
+        .expect("handshake");
+    ws
+}
+
+/// Steps/s of each server over the same wall window, from the runners' own
+/// stats (steps and the runner clock sampled together).
+async fn rates_over(servers: [&Harness; 2], window: Duration) -> [f64; 2] {
+    let a = servers.map(|h| h.server.runner.stats());
+    tokio::time::sleep(window).await;
+    let b = servers.map(|h| h.server.runner.stats());
+    [0, 1].map(|i| (b[i].steps - a[i].steps) as f64 / (b[i].uptime_s - a[i].uptime_s))
+}
+
+/// Waits (bounded) until `h` is backed up on its stalled client: its sends
+/// block and the client falls frames behind. Returns how far behind.
+async fn wait_backed_up(h: &Harness) -> u64 {
+    for _ in 0..500 {
+        let (_, s) = h.get("/api/stats").await;
+        let behind = s["max_frames_behind"].as_u64().unwrap();
+        if s["clients_lagging"] == 1 && behind >= 10 {
+            return behind;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    panic!("the stalled client never backed the server up");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stalled_client_does_not_slow_the_solver() {
+    // Alone on the machine as far as this test binary goes.
+    let _g = MACHINE.write().await;
+    // Two identical servers solve flat out side by side, so load from
+    // elsewhere on the machine hits both at once; the stalled client goes to
+    // each in turn, which cancels any bias between the two.
+    let a = Harness::start("drum", true, Pacing::Fast).await;
+    let b = Harness::start("drum", true, Pacing::Fast).await;
+    rates_over([&a, &b], Duration::from_millis(300)).await; // warm-up
+    let mut ratios = Vec::new();
+    let mut fell_behind = 0;
+    for round in 0..8 {
+        let (stalled, free) = if round % 2 == 0 { (&a, &b) } else { (&b, &a) };
+        let ws = stalled_client(stalled.addr()).await;
+        let behind0 = wait_backed_up(stalled).await;
+        let [r_stalled, r_free] = rates_over([stalled, free], Duration::from_millis(400)).await;
+        ratios.push(r_stalled / r_free);
+        let (_, s) = stalled.get("/api/stats").await;
+        assert_eq!(s["clients"], 1);
+        let behind1 = s["max_frames_behind"].as_u64().unwrap();
+        assert!(
+            behind1 > behind0,
+            "frames go on being published past the stalled client"
+        );
+        fell_behind += behind1;
+        drop(ws);
+    }
+    // The median over both assignments: robust to a burst of outside load
+    // that hits one server harder during one window.
+    ratios.sort_by(f64::total_cmp);
+    let ratio = (ratios[3] * ratios[4]).sqrt();
+    println!(
+        "steps/s with a stalled client / without, same windows: {ratio:.3} (rounds {ratios:.3?}); \
+         the stalled clients fell {fell_behind} frames behind in all"
+    );
+    assert!((ratio - 1.0).abs() <= 0.10, "ratio {ratio:.3} outside 1 ± 0.10");
+    a.stop().await;
+    b.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn real_time_pacing_reports_whether_it_keeps_up() {
+    let _g = MACHINE.read().await;
+    let h = Harness::start("drum", true, Pacing::RealTime).await;
+    let mut ws = h.ws().await;
+    // Wait for the measuring window to fill (frames are the clock here).
+    let f0 = next_frame(&mut ws).await;
+    frame_where(&mut ws, |d| d.sim_time > f0.sim_time + 0.8).await;
+    let (_, s) = h.get("/api/stats").await;
+    assert_eq!(s["pacing"], "realtime");
+    let factor = s["real_time_factor"].as_f64().unwrap();
+    assert!(
+        factor > 0.0 && factor < 1.3,
+        "simulated time must not run ahead of wall time: {factor}"
+    );
+    assert_eq!(s["keeping_real_time"], factor >= 0.95, "{s}");
+    // Switching to fast pacing is a play option.
+    let v = h.control(json!({"action": "play", "pacing": "fast"})).await;
+    assert_eq!(v["pacing"], "fast");
+    h.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn static_client_is_served() {
+    let _g = MACHINE.read().await;
+    let h = Harness::paused().await;
+    let r = h.http.get(&h.base).send().await.unwrap();
+    assert_eq!(r.status(), StatusCode::OK);
+    assert!(r.text().await.unwrap().contains("importmap"));
+    let r = h.http.get(format!("{}/app.js", h.base)).send().await.unwrap();
+    assert_eq!(r.status(), StatusCode::OK);
+    // Of web/node_modules only three.js is served (when installed).
+    let r = h
+        .http
+        .get(format!("{}/node_modules/playwright-core/package.json", h.base))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::NOT_FOUND);
+    if root()
+        .join("web/node_modules/three/build/three.module.js")
+        .is_file()
+    {
+        let r = h
+            .http
+            .get(format!("{}/node_modules/three/build/three.module.js", h.base))
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), StatusCode::OK);
+    }
+    // JSON answers are gzip-compressed when asked for.
+    let r = h
+        .http
+        .get(format!("{}/api/scene", h.base))
+        .header("accept-encoding", "gzip")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(
+        r.headers().get("content-encoding").map(|v| v.to_str().unwrap()),
+        Some("gzip")
+    );
+    // CORS is off: no allow-origin header for a foreign origin.
+    let r = h
+        .http
+        .get(format!("{}/api/health", h.base))
+        .header("origin", "http://evil.example")
+        .send()
+        .await
+        .unwrap();
+    assert!(r.headers().get("access-control-allow-origin").is_none());
+    h.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn shutdown_closes_websocket_clients() {
+    let _g = MACHINE.read().await;
+    let h = Harness::paused().await;
+    let mut ws = h.ws().await;
+    next_frame(&mut ws).await;
+    let stalled = stalled_client(h.addr()).await;
+    tokio::time::timeout(Duration::from_secs(10), h.stop())
+        .await
+        .expect("shutdown completes even with a stalled client");
+    // The reading client sees the stream end.
+    let end = tokio::time::timeout(Duration::from_secs(5), async {
+        loop {
+            match ws.next().await {
+                None | Some(Err(_)) | Some(Ok(Message::Close(_))) => break,
+                Some(Ok(_)) => {}
+            }
+        }
+    })
+    .await;
+    assert!(end.is_ok());
+    drop(stalled);
+    let _ = ws.close(None).await;
+}
