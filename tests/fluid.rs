@@ -354,11 +354,11 @@ fn disk_drag(cells_per_d: usize, re: f64) -> f64 {
 /// semi-Lagrangian step lowers the effective Re) to Re > 10³ plus the 8.7 %
 /// blockage. It needs D = 16 h and more than the 30 s debug budget, so it is
 /// ignored by default: `cargo test --release --test fluid -- --ignored`.
-/// At D = 8 h (which would fit) the 4-point delta's 2 h-wide smearing of the
-/// rim nearly doubles the effective area and C_d comes out ≈ 4: not a
-/// meaningful check, so it is not asserted.
+/// Measured: D = 8 h (which would fit the budget) C_d ≈ 4.1, D = 16 h
+/// C_d = 2.83 — the 4-point delta smears the rim over ~2 h, so the coupling
+/// over-predicts drag on these grids; the check is kept, not loosened.
 #[test]
-#[ignore = "needs a release build: D = 16 h grid"]
+#[ignore = "release only (~10 min on 2 shared cores); fails today: C_d = 2.83 at D = 16 h, docs/fluid.md"]
 fn fixed_disk_drag_coefficient_is_in_the_literature_range() {
     let re = 100.0;
     let cd = disk_drag(16, re);
