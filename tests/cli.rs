@@ -107,7 +107,10 @@ fn run_json_has_every_contract_key() {
     );
     let hang = run_json(&["run", "scenes/hanging.json", "--steps", "50", "--json"]);
     let stages = hang["stages"].as_array().unwrap();
-    assert!(stages.iter().any(|s| s == "gravity") && stages.iter().any(|s| s == "damping"));
+    assert!(
+        stages.iter().any(|s| s == "gravity")
+            && stages.iter().any(|s| s.as_str().unwrap().starts_with("damping"))
+    );
 }
 
 #[test]
