@@ -27,5 +27,5 @@ pub mod server;
 pub mod session;
 pub mod sim;
 pub mod sink;
-pub mod stress;
 pub mod spectrum;
+pub mod stress;

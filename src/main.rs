@@ -118,7 +118,6 @@ struct WpArgs {
     json: bool,
 }
 
-
 #[derive(clap::Args, Debug)]
 struct ServeArgs {
     /// Scene file to start with; the scenes its folder holds load by name.
