@@ -1,0 +1,90 @@
+//! Collision cost per step (issue 6). For a square cloth of n × n cells
+//! (n = 32 … 256) lying in a crumpled state on the ground:
+//! - `self/n`: one `Collider::apply` with obstacles and self-collision
+//!   (hash rebuild, broad phase, continuous check and proximity);
+//! - `obstacles/n`: `Collider::apply` with the ground plane only;
+//! - `step_plain/n` vs `step_session_no_collision/n`: a scene without a
+//!   collision block steps through `Session::step_n` at the cost of the bare
+//!   stepper: collision off pays nothing.
+//!
+//! `cargo bench --bench collision` (add `-- --quick` for a short run).
+
+use std::path::Path;
+
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+
+use drape::scene;
+use drape::session::Session;
+
+fn scene_text(n: usize, collision: bool) -> String {
+    let col = if collision {
+        r#", "collision": {"thickness": 0.002, "friction": 0.3, "self_collision": true, "self_thickness": THICK,
+            "obstacles": [{"kind": "plane", "point": [0, 0, -0.05]}]}"#
+            .replace("THICK", &format!("{}", 0.25 / n as f64))
+    } else {
+        String::new()
+    };
+    format!(
+        r#"{{"name": "bench{n}", "mesh": {{"kind": "grid", "size": [1, 1], "cells": [{n}, {n}]}},
+        "material": {{"k": 100, "m": 0.001, "kappa": 0.2}},
+        "initial": {{"perturb": {{"kind": "random", "amplitude": {amp}, "seed": 7}}}},
+        "drive": {{"gravity": [0, 0, -9.81]}},
+        "integrator": {{"scheme": "verlet", "dt": "auto", "omega_dt": 0.5}}{col}}}"#,
+        amp = 0.1 / n as f64
+    )
+}
+
+fn session(n: usize, collision: bool) -> Session {
+    let text = scene_text(n, collision);
+    let sc = scene::parse_str(&text, "bench", Path::new(".")).expect("bench scene");
+    Session::new(sc)
+}
+
+fn bench(c: &mut Criterion) {
+    let sizes = [32usize, 64, 128, 256];
+    let mut g = c.benchmark_group("collision");
+    g.sample_size(10);
+    g.measurement_time(std::time::Duration::from_secs(3));
+    g.warm_up_time(std::time::Duration::from_millis(500));
+    for &n in &sizes {
+        let mut s = session(n, true);
+        // Let it fall onto the ground and wrinkle so contacts are real.
+        s.step_n(200);
+        let verts = s.world.n_verts();
+        let mut collider = s.collider.take().expect("collider");
+        g.bench_with_input(BenchmarkId::new("self", verts), &n, |b, _| {
+            b.iter(|| {
+                // Each apply sees the state one step later, as in a run.
+                s.world.state.step += 1;
+                collider.apply(&mut s.world)
+            })
+        });
+        let mut ground_only = collider.clone();
+        ground_only.spec.self_collision = None;
+        let mut ground_only = drape::collide::Collider::new(&ground_only.spec, &s.world);
+        g.bench_with_input(BenchmarkId::new("obstacles", verts), &n, |b, _| {
+            b.iter(|| ground_only.apply(&mut s.world))
+        });
+        let ((vt, ee), (vt_kept, ee_kept)) = collider.last_candidates();
+        eprintln!(
+            "n = {n}: {verts} vertices, hash candidates {vt} vertex–triangle + {ee} edge–edge, \
+             {vt_kept} + {ee_kept} after the distance filter, {} self-contacts",
+            collider.last_self_contacts
+        );
+
+        let mut plain = session(n, false);
+        g.bench_with_input(BenchmarkId::new("step_plain", verts), &n, |b, _| {
+            b.iter(|| plain.stepper.advance(&mut plain.world, 1))
+        });
+        let mut through_session = session(n, false);
+        g.bench_with_input(
+            BenchmarkId::new("step_session_no_collision", verts),
+            &n,
+            |b, _| b.iter(|| through_session.step_n(1)),
+        );
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
