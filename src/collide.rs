@@ -813,6 +813,47 @@ impl SpatialHash {
         }
     }
 
+    /// Calls `f(i, j)` (i < j) once for every pair of stored boxes that
+    /// overlap: pairs within a cell, reported from the cell holding the lower
+    /// corner of their intersection, plus the oversized boxes against all.
+    /// About half the work of querying every box against the others.
+    pub fn self_pairs(&self, mut f: impl FnMut(u32, u32)) {
+        for (k, &i) in self.big.iter().enumerate() {
+            let bi = &self.boxes[i as usize];
+            for &j in &self.big[k + 1..] {
+                if bi.overlaps(&self.boxes[j as usize]) {
+                    f(i.min(j), i.max(j));
+                }
+            }
+            for (j, bj) in self.boxes.iter().enumerate() {
+                if bi.overlaps(bj) && self.range(bj).is_some() {
+                    f(i.min(j as u32), i.max(j as u32));
+                }
+            }
+        }
+        for bucket in 0..self.start.len().saturating_sub(1) {
+            let (lo, hi) = (self.start[bucket] as usize, self.start[bucket + 1] as usize);
+            for a in lo..hi {
+                let (ca, ba, ia) = (self.entry_cell[a], &self.entry_box[a], self.entries[a]);
+                for b in a + 1..hi {
+                    let bb = &self.entry_box[b];
+                    if self.entry_cell[b] != ca || !ba.overlaps(bb) {
+                        continue;
+                    }
+                    let corner = [
+                        ba.min[0].max(bb.min[0]),
+                        ba.min[1].max(bb.min[1]),
+                        ba.min[2].max(bb.min[2]),
+                    ];
+                    if self.cell_of(corner) == ca {
+                        let ib = self.entries[b];
+                        f(ia.min(ib), ia.max(ib));
+                    }
+                }
+            }
+        }
+    }
+
     /// Number of stored boxes.
     pub fn len(&self) -> usize {
         self.boxes.len()
@@ -1363,22 +1404,14 @@ impl SelfCollider {
         }
         self.edge_hash.build(&self.edge_boxes, cell);
         self.ee.clear();
-        let (edges, ee, edge_hash) = (&self.edges, &mut self.ee, &self.edge_hash);
-        for (k, e) in edges.iter().enumerate() {
-            edge_hash.query(&self.edge_boxes[k], |f| {
-                if (f as usize) <= k {
-                    return;
-                }
-                let g = edges[f as usize];
-                if g.contains(&e[0]) || g.contains(&e[1]) {
-                    return;
-                }
-                if e.iter().chain(&g).all(|&u| fixed[u as usize]) {
-                    return;
-                }
-                ee.push([k as u32, f]);
-            });
-        }
+        let (edges, ee) = (&self.edges, &mut self.ee);
+        self.edge_hash.self_pairs(|k, f| {
+            let (e, g) = (edges[k as usize], edges[f as usize]);
+            if g.contains(&e[0]) || g.contains(&e[1]) || e.iter().chain(&g).all(|&u| fixed[u as usize]) {
+                return;
+            }
+            ee.push([k, f]);
+        });
     }
 
     /// Resolves self-contacts; returns (proximity, continuous) resolutions.

@@ -618,6 +618,30 @@ fn spatial_hash_finds_exactly_the_brute_force_pairs() {
                     }
                 }
             }
+            // Self pairs of the stored boxes.
+            let mut self_found = Vec::new();
+            hash.self_pairs(|i, j| self_found.push((i as usize, j as usize)));
+            let mut self_expect = Vec::new();
+            for i in 0..boxes.len() {
+                for j in i + 1..boxes.len() {
+                    if boxes[i].overlaps(&boxes[j]) {
+                        self_expect.push((i, j));
+                    }
+                }
+            }
+            let n_self = self_found.len();
+            self_found.sort_unstable();
+            self_found.dedup();
+            assert_eq!(
+                n_self,
+                self_found.len(),
+                "duplicate self pairs (n = {n}, cell = {cell})"
+            );
+            assert_eq!(
+                self_found, self_expect,
+                "self pairs: n = {n}, size = {size}, cell = {cell}"
+            );
+            cases += self_expect.len();
             let n_found = found.len();
             found.sort_unstable();
             found.dedup();
