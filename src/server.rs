@@ -526,15 +526,13 @@ fn scene_json(s: &Session) -> Value {
                 "positions": positions,
                 "triangles": triangles,
             });
-            match *o {
-                crate::collide::Obstacle::Plane { point, normal } => {
-                    v["point"] = json!(point);
-                    v["normal"] = json!(normal);
-                }
-                crate::collide::Obstacle::Sphere { center, radius } => {
-                    v["center"] = json!(center);
-                    v["radius"] = json!(radius);
-                }
+            // Named shape parameters (scalars as numbers), whatever the kind.
+            for (key, value) in o.parameters() {
+                v[key] = if value.len() == 1 {
+                    json!(value[0])
+                } else {
+                    json!(value)
+                };
             }
             v
         })
