@@ -132,15 +132,11 @@ fn drum_step(c: &mut Criterion) {
     // A ground plane far below the drum: the collision stage runs every step
     // but never fires.
     let mut with_plane = drum.clone();
-    let spec = drape::collide::CollisionFile {
-        obstacles: vec![drape::collide::ObstacleFile::Plane {
-            point: Some([0.0, 0.0, -10.0]),
-            normal: Some([0.0, 0.0, 1.0]),
-        }],
-        thickness: 0.005,
-        friction: 0.0,
-        restitution: 0.0,
-    };
+    let spec: drape::collide::CollisionFile = serde_json::from_value(serde_json::json!({
+        "obstacles": [{"kind": "plane", "point": [0.0, 0.0, -10.0], "normal": [0.0, 0.0, 1.0]}],
+        "thickness": 0.005
+    }))
+    .expect("valid collision block");
     with_plane.collision = Some(drape::collide::validate(&spec).expect("valid plane"));
     let mut session = Session::new(with_plane);
     g.bench_function("session_with_far_plane", |b| b.iter(|| session.step_n(STEPS)));
