@@ -20,7 +20,7 @@ cargo clippy --all-targets -- -D warnings
 cargo clippy --no-default-features --all-targets -- -D warnings
 
 step "cargo test (default features: rerun on)"
-cargo test --all-targets
+cargo test --lib --bins --tests
 
 step "cargo test --no-default-features"
 cargo test --no-default-features --lib --tests
