@@ -767,7 +767,7 @@ async fn a_stalled_client_does_not_slow_the_solver() {
     rates_over([&a, &b], Duration::from_millis(300)).await; // warm-up
     let mut ratios = Vec::new();
     let mut fell_behind = 0;
-    for round in 0..8 {
+    for round in 0..16 {
         let (stalled, free) = if round % 2 == 0 { (&a, &b) } else { (&b, &a) };
         let ws = stalled_client(stalled.addr()).await;
         let behind0 = wait_backed_up(stalled).await;
@@ -786,7 +786,7 @@ async fn a_stalled_client_does_not_slow_the_solver() {
     // The median over both assignments: robust to a burst of outside load
     // that hits one server harder during one window.
     ratios.sort_by(f64::total_cmp);
-    let ratio = (ratios[3] * ratios[4]).sqrt();
+    let ratio = (ratios[7] * ratios[8]).sqrt();
     println!(
         "steps/s with a stalled client / without, same windows: {ratio:.3} (rounds {ratios:.3?}); \
          the stalled clients fell {fell_behind} frames behind in all"
