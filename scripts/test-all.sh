@@ -28,7 +28,7 @@ cargo test --no-default-features --lib --tests
 if [[ -f tests/browser/run.mjs ]]; then
   step "browser tests (headless chromium + playwright-core)"
   cargo build --bin drape
-  DRAPE_BIN="$PWD/target/debug/drape" node --test tests/browser/
+  DRAPE_BIN="$PWD/target/debug/drape" node --test tests/browser/run.mjs
 fi
 
 step "all checks passed"
