@@ -211,6 +211,8 @@ pub struct World {
     inv_mass: Vec<f64>,
     /// Whether all moving vertices share one mass (fast path).
     uniform_mass: bool,
+    /// Whether every vertex has damping multiplier 1 (fast path).
+    uniform_kappa: bool,
     /// ω_max of the linearised system at the initial state for k = k_ref,
     /// m = m_ref; rescaled by sqrt((k/m)/(k_ref/m_ref)) on parameter changes.
     omega_ref: f64,
@@ -282,6 +284,7 @@ impl World {
             ext_t0: 0.0,
             inv_mass: Vec::new(),
             uniform_mass: true,
+            uniform_kappa: true,
             omega_ref: 0.0,
             km_ref: params.k / params.m,
             energy0: 0.0,
@@ -330,6 +333,7 @@ impl World {
             })
             .collect();
         self.uniform_mass = self.topo.mass_scale.iter().all(|&s| s == 1.0);
+        self.uniform_kappa = self.topo.kappa_scale.iter().all(|&s| s == 1.0);
         let needs_u = self.drive.has_forces() || self.drive.initial_velocity.is_some();
         if needs_u {
             if self.ext_u0.len() != 3 * n {
@@ -638,8 +642,6 @@ fn positive(field: &'static str, v: f64) -> Result<(), ParamError> {
 /// dw/dt = f_s / m + a_ext − κ (w − u(t)) (fixed vertices: 0).
 pub struct ClothRhs<'a> {
     pub world: &'a World,
-    /// Force scratch, 3 n.
-    pub force: &'a mut [f64],
 }
 
 impl std::fmt::Debug for ClothRhs<'_> {
@@ -737,7 +739,7 @@ impl Dynamics for ClothRhs<'_> {
             }
         } else if p.kappa > 0.0 {
             let (decay, ramp) = world.external_decay(t);
-            let uniform_kappa = world.topo.kappa_scale.iter().all(|&s| s == 1.0);
+            let uniform_kappa = world.uniform_kappa;
             for i in 0..n3 {
                 let mut u = 0.0;
                 if has_u {
@@ -786,7 +788,6 @@ pub struct Stepper {
     pub integrator: Integrator,
     x_next: Vec<f64>,
     w_next: Vec<f64>,
-    force: Vec<f64>,
     /// Parameters the integrator's carried data was built for.
     last_params: Option<Params>,
 }
@@ -798,7 +799,6 @@ impl Stepper {
             integrator: Integrator::new(n3),
             x_next: vec![0.0; n3],
             w_next: vec![0.0; n3],
-            force: vec![0.0; n3],
             last_params: None,
         }
     }
@@ -818,10 +818,7 @@ impl Stepper {
         }
         let (scheme, dt, t) = (world.params.scheme, world.params.dt, world.state.t);
         let info: StepInfo = {
-            let mut rhs = ClothRhs {
-                world,
-                force: &mut self.force,
-            };
+            let mut rhs = ClothRhs { world };
             self.integrator.step(
                 scheme,
                 &mut rhs,
