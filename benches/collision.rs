@@ -13,8 +13,8 @@ use std::path::Path;
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 
+use drape::run::session::Session;
 use drape::scene;
-use drape::session::Session;
 
 fn scene_text(n: usize, collision: bool) -> String {
     let col = if collision {

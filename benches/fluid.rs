@@ -9,10 +9,10 @@
 //! `DRAPE_BENCH_CHUTE_S=0.2` shortens it and extrapolates).
 //! Run: `cargo bench --bench fluid`; `DRAPE_BENCH_SIZES=32,64` limits the sizes.
 
-use drape::canopy::CrossCanopy;
+use drape::fluid::canopy::CrossCanopy;
+use drape::fluid::ib::{IbCoupler, IbParams, Surface, lumped_areas};
 use drape::fluid::{Fluid, FluidParams};
-use drape::ib::{IbCoupler, IbParams, Surface, lumped_areas};
-use drape::session::Session;
+use drape::run::session::Session;
 use std::time::Instant;
 
 fn main() {

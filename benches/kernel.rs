@@ -20,11 +20,11 @@ use std::time::Duration;
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 
-use drape::integrate::{Integrator, Restricted, Scheme};
-use drape::model;
+use drape::run::session::Session;
 use drape::scene::{self, Built};
-use drape::session::Session;
 use drape::sim::ClothRhs;
+use drape::sim::integrate::{Integrator, Restricted, Scheme};
+use drape::sim::model;
 
 fn square_drum_json(n: usize) -> String {
     format!(
@@ -169,12 +169,12 @@ fn drum_step(c: &mut Criterion) {
     // A ground plane far below the drum: the collision stage runs every step
     // but never fires.
     let mut with_plane = drum.clone();
-    let spec: drape::collide::CollisionFile = serde_json::from_value(serde_json::json!({
+    let spec: drape::scene::collision::CollisionFile = serde_json::from_value(serde_json::json!({
         "obstacles": [{"kind": "plane", "point": [0.0, 0.0, -10.0], "normal": [0.0, 0.0, 1.0]}],
         "thickness": 0.005
     }))
     .expect("valid collision block");
-    with_plane.collision = Some(drape::collide::validate(&spec).expect("valid plane"));
+    with_plane.collision = Some(drape::scene::collision::validate(&spec).expect("valid plane"));
     let mut session = Session::new(with_plane);
     g.bench_function("session_with_far_plane", |b| b.iter(|| session.step_n(STEPS)));
     g.finish();

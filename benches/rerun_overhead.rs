@@ -11,10 +11,10 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use drape::rerun_sink::RerunSink;
+use drape::io::rerun::RerunSink;
+use drape::run::session::Session;
+use drape::run::sink::FrameSink;
 use drape::scene::{self, Scene};
-use drape::session::Session;
-use drape::sink::FrameSink;
 
 /// Slowest acceptable recording-on/off steps/s ratio.
 const GOAL: f64 = 0.85;

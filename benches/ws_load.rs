@@ -37,8 +37,8 @@ use std::time::{Duration, Instant};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
 
-use drape::runner::{Pacing, RunnerOptions, Stats};
-use drape::server::{self, Config};
+use drape::serve::sim_thread::{Pacing, RunnerOptions, Stats};
+use drape::serve::{self, Config};
 
 const CLIENTS: [usize; 4] = [0, 1, 10, 50];
 const WARM_UP: Duration = Duration::from_millis(500);
@@ -233,7 +233,7 @@ fn delta(a: &HashMap<String, (u64, u64)>, b: &HashMap<String, (u64, u64)>, name:
     (y.0.saturating_sub(x.0) as f64, y.1.saturating_sub(x.1) as f64)
 }
 
-fn measure(server: &server::Server, n: usize, expect: u64, window: Duration) -> Sample {
+fn measure(server: &serve::Server, n: usize, expect: u64, window: Duration) -> Sample {
     let counters: Vec<Arc<AtomicU64>> = (0..n).map(|_| Arc::new(AtomicU64::new(0))).collect();
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
     let (stop_tx, mut stop_rx) = tokio::sync::watch::channel(false);
@@ -339,7 +339,7 @@ fn main() {
         running: true,
         pacing: Pacing::Fast,
     };
-    let server = rt.block_on(server::spawn(cfg)).expect("server starts");
+    let server = rt.block_on(serve::spawn(cfg)).expect("server starts");
     let n_verts = rt
         .block_on(server.runner.call(|sim| sim.session.world.n_verts()))
         .expect("runner");

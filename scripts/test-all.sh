@@ -15,6 +15,9 @@ scripts/setup.sh all
 step "cargo fmt --check"
 cargo fmt --all -- --check
 
+step "layering: no import cycles, core free of I/O crates, size limits"
+python3 scripts/check-layers.py
+
 step "cargo clippy --all-targets -- -D warnings"
 cargo clippy --all-targets -- -D warnings
 cargo clippy --no-default-features --all-targets -- -D warnings

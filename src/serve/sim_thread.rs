@@ -1,0 +1,945 @@
+//! The sim thread: one plain `std::thread` owns the running [`Session`] and
+//! steps it; everything else talks to it by message.
+//!
+//! Channels, and what a slow party does to them:
+//! - **commands in**: a `std::sync::mpsc` channel of jobs (closures run on the
+//!   sim thread between two chunks of steps), each carrying a
+//!   `tokio::sync::oneshot` for its reply. The sim thread drains every pending
+//!   job before the next chunk, so a job waits at most one chunk (the steps
+//!   that fit before the next frame deadline, at most one output interval).
+//!   A caller that stops waiting only drops its reply.
+//! - **frames out**: a `tokio::sync::watch` holding the latest [`Published`]
+//!   frame, encoded once into `Bytes` that every WebSocket client shares
+//!   (cloning is a reference count). Latest wins: a client that reads slowly
+//!   (or never) just skips frames; the sim thread never waits for anyone.
+//! - **stats out**: a second `watch` with the latest [`Stats`], refreshed after
+//!   every job and every published frame, so `GET /api/stats` never waits for
+//!   the sim thread.
+//!
+//! Frame schedule while playing: frame k is due at the wall instant
+//! t0 + k·P (fixed deadlines, so the rate does not drift). The thread steps in
+//! chunks sized from the measured cost of a step so that a chunk ends just
+//! before the next deadline, publishes the frame when it is due (never late
+//! by more than about half a step, unless the OS preempted the thread), and
+//! skips the deadlines it missed instead of bunching frames up. Guard and
+//! recording stay at the scene's output rate in simulated time (every
+//! `steps_per_frame` steps): chunks never cross such a point.
+//!
+//! - **flow slice out** (scenes with a fluid only): a third `watch` with the
+//!   latest [`FlowSlice`], the flow speed on the fluid box's mid-y plane,
+//!   sampled on the sim thread when a frame is published and at least
+//!   [`FLOW_SLICE_PERIOD`] of wall time has passed since the last sample
+//!   (and at once after a command: load, reset, step, pause). Scenes without
+//!   a fluid never sample and never touch this watch.
+//!
+//! Pacing: [`Pacing::Fast`] steps flat out and publishes at P = 1/60 s
+//! ([`MAX_PUBLISH_HZ`]). [`Pacing::RealTime`] uses P = one output interval
+//! of simulated time (1/fps, at most 60 Hz) and steps only up to the step
+//! the frame due next should show, so simulated time follows wall time; when
+//! the machine is too slow it runs flat out, still publishes at every
+//! deadline, drops debts above [`MAX_LAG`], and
+//! [`Stats::keeping_real_time`] turns false. Paused, the thread blocks on the
+//! command channel and moves only by `step` commands (manual stepping).
+
+use std::path::PathBuf;
+use std::sync::{Arc, mpsc};
+use std::time::{Duration, Instant};
+
+use bytes::Bytes;
+use tokio::sync::{oneshot, watch};
+
+use crate::run::flow_slice::FlowSlice;
+use crate::run::frame::Frame;
+use crate::run::session::Session;
+use crate::sim::{Diagnostics, ParamError, Params, ParamsUpdate};
+
+/// Publications per wall second in [`Pacing::Fast`], and the cap in
+/// [`Pacing::RealTime`]: no client shows more, so encoding more is waste.
+pub const MAX_PUBLISH_HZ: f64 = 60.0;
+
+/// Weight of the newest chunk in the running step-cost estimate.
+const COST_SMOOTHING: f64 = 0.25;
+
+/// Share of the time left before a deadline that a chunk of several steps
+/// is sized to fill.
+const AIM: f64 = 0.75;
+
+/// Real time counts as kept while the simulated/wall ratio stays above this.
+const REAL_TIME_TOLERANCE: f64 = 0.95;
+
+/// Window over which steps/s and the real-time factor are measured, s.
+const RATE_WINDOW_S: f64 = 0.5;
+
+/// When real-time pacing falls this far behind, the debt is dropped instead
+/// of being caught up in a burst.
+pub const MAX_LAG: Duration = Duration::from_millis(100);
+
+/// Least wall time between two flow-slice samples while playing (≤ 10 Hz).
+pub const FLOW_SLICE_PERIOD: Duration = Duration::from_millis(100);
+
+/// How a playing simulation advances.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pacing {
+    /// Simulated time follows wall time (or runs flat out when it cannot).
+    RealTime,
+    /// As fast as possible.
+    Fast,
+}
+
+impl Pacing {
+    pub fn name(self) -> &'static str {
+        match self {
+            Pacing::RealTime => "realtime",
+            Pacing::Fast => "fast",
+        }
+    }
+
+    pub fn from_name(s: &str) -> Option<Self> {
+        match s {
+            "realtime" => Some(Pacing::RealTime),
+            "fast" => Some(Pacing::Fast),
+            _ => None,
+        }
+    }
+}
+
+/// One output frame as published to every client.
+#[derive(Debug, Clone)]
+pub struct Published {
+    /// Publication counter, 1, 2, …; a reader that sees a jump skipped frames.
+    pub seq: u64,
+    pub scene_gen: u32,
+    pub step: u64,
+    pub sim_time: f64,
+    /// The wire message (`Frame::encode`), encoded once and shared.
+    pub bytes: Bytes,
+}
+
+/// What `GET /api/stats` reports; refreshed by the sim thread.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Stats {
+    pub scene_gen: u32,
+    /// Simulated time, s.
+    pub time: f64,
+    pub steps: u64,
+    /// Steps per wall second over the last measuring window (0 when paused).
+    pub steps_per_second: f64,
+    /// Energies of the state at `steps`.
+    pub diag: Diagnostics,
+    /// ω_max for the current k and m, rad/s.
+    pub omega_max: f64,
+    pub dt: f64,
+    pub dt_limit: f64,
+    /// False once the blow-up guard tripped (the last good state is kept).
+    pub stable: bool,
+    pub trip: Option<String>,
+    pub running: bool,
+    pub pacing: Pacing,
+    /// Simulated seconds per wall second over the last window while playing.
+    pub real_time_factor: f64,
+    /// False when real-time pacing cannot keep up with wall time.
+    pub keeping_real_time: bool,
+    /// Wall time since the runner started, s (the clock of `steps_per_second`).
+    pub uptime_s: f64,
+    /// Frames published so far (all scenes).
+    pub frames_published: u64,
+    /// Frame deadlines passed without a frame because the thread was busy
+    /// past a whole frame period (a step longer than the period, a job, the
+    /// OS), so far.
+    pub frames_missed: u64,
+    /// Largest lateness of a published frame against its deadline over the
+    /// last measuring window, s.
+    pub frame_late_max_s: f64,
+    /// Frames published later than one step after their deadline (the
+    /// schedule's own tolerance; beyond it the thread was preempted or a
+    /// step took much longer than measured), so far.
+    pub frames_late: u64,
+    /// The measured wall time of one step (chunk-averaged), s; 0 until measured.
+    pub step_cost_s: f64,
+    /// Flow slices sampled so far (0 for scenes without a fluid).
+    pub flow_slices: u64,
+    /// Wall time of the last flow-slice sample on the sim thread, s.
+    pub flow_slice_cost_s: f64,
+    /// File being recorded to, if any.
+    pub recording: Option<PathBuf>,
+    /// The last recording error, if the sink failed.
+    pub record_error: Option<String>,
+}
+
+/// A job for the sim thread.
+type Job = Box<dyn FnOnce(&mut Sim) + Send>;
+
+/// The sim thread has ended (the server is shutting down or it panicked).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("the simulation thread has stopped")]
+pub struct RunnerGone;
+
+/// How to start the runner.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunnerOptions {
+    /// Start playing (true) or paused for manual stepping (false).
+    pub running: bool,
+    pub pacing: Pacing,
+}
+
+impl Default for RunnerOptions {
+    fn default() -> Self {
+        Self {
+            running: true,
+            pacing: Pacing::RealTime,
+        }
+    }
+}
+
+/// The async side's handle to the sim thread. Cheap to clone; the thread
+/// ends when the last handle is dropped or [`Runner::shutdown`] is called.
+#[derive(Debug, Clone)]
+pub struct Runner {
+    jobs: mpsc::Sender<Job>,
+    frames: watch::Receiver<Arc<Published>>,
+    stats: watch::Receiver<Stats>,
+    flow: watch::Receiver<Option<Arc<FlowSlice>>>,
+    thread: Arc<std::sync::Mutex<Option<std::thread::JoinHandle<()>>>>,
+}
+
+impl Runner {
+    /// Starts the sim thread with `session` and publishes its first frame.
+    pub fn spawn(mut session: Session, opts: RunnerOptions) -> Self {
+        let first = Arc::new(Published {
+            seq: 0,
+            scene_gen: session.scene_gen,
+            step: session.world.state.step,
+            sim_time: session.world.state.t,
+            bytes: Bytes::from(session.frame().encode()),
+        });
+        let (frames_tx, frames) = watch::channel(first);
+        let stats0 = Stats::of(&mut session, opts.running, opts.pacing);
+        let (stats_tx, stats) = watch::channel(stats0);
+        let (flow_tx, flow) = watch::channel(None);
+        let (jobs, rx) = mpsc::channel::<Job>();
+        let thread = std::thread::Builder::new()
+            .name("drape-sim".into())
+            .spawn(move || {
+                // The `Sim` is built here so that nothing it owns (a Rerun
+                // stream, later) ever has to cross threads.
+                let now = Instant::now();
+                let meter = RateMeter::new(now, &session);
+                let mut sim = Sim {
+                    session,
+                    running: opts.running,
+                    pacing: opts.pacing,
+                    frames_tx,
+                    stats_tx,
+                    flow: FlowState {
+                        tx: flow_tx,
+                        last: None,
+                        at: None,
+                        count: 0,
+                        cost_s: 0.0,
+                    },
+                    seq: 0,
+                    started: now,
+                    sched: Schedule::new(now, 0, 1.0 / MAX_PUBLISH_HZ),
+                    step_cost: None,
+                    since_output: 0,
+                    frames_missed: 0,
+                    frames_late: 0,
+                    late_max: 0.0,
+                    late_max_window: 0.0,
+                    meter,
+                    steps_per_second: 0.0,
+                    real_time_factor: 0.0,
+                    keeping_real_time: true,
+                    recording: None,
+                    record_error: None,
+                    quit: false,
+                };
+                sim.reschedule();
+                sim.publish_now();
+                sim.refresh_stats();
+                sim.run(rx);
+            })
+            .expect("the OS refused to start the sim thread");
+        Self {
+            jobs,
+            frames,
+            stats,
+            flow,
+            thread: Arc::new(std::sync::Mutex::new(Some(thread))),
+        }
+    }
+
+    /// Runs `f` on the sim thread between two chunks and returns its result.
+    /// The stats watch is refreshed before the reply is sent.
+    pub async fn call<R: Send + 'static>(
+        &self,
+        f: impl FnOnce(&mut Sim) -> R + Send + 'static,
+    ) -> Result<R, RunnerGone> {
+        let (tx, rx) = oneshot::channel();
+        let job: Job = Box::new(move |sim| {
+            let out = f(sim);
+            sim.refresh_stats();
+            // The caller may have gone away (request cancelled): then the
+            // result is simply dropped.
+            let _ = tx.send(out);
+        });
+        self.jobs.send(job).map_err(|_| RunnerGone)?;
+        rx.await.map_err(|_| RunnerGone)
+    }
+
+    /// A receiver of the latest published frame.
+    pub fn frames(&self) -> watch::Receiver<Arc<Published>> {
+        self.frames.clone()
+    }
+
+    /// A receiver of the latest flow slice: `None` while the scene has no
+    /// fluid (and then it never changes).
+    pub fn flow_slices(&self) -> watch::Receiver<Option<Arc<FlowSlice>>> {
+        self.flow.clone()
+    }
+
+    /// A receiver of the latest stats.
+    pub fn stats_watch(&self) -> watch::Receiver<Stats> {
+        self.stats.clone()
+    }
+
+    /// The latest stats, without waiting for the sim thread.
+    pub fn stats(&self) -> Stats {
+        self.stats.borrow().clone()
+    }
+
+    /// Stops the sim thread (finishing any recording) and waits for it.
+    /// Blocks for at most one chunk; call it from a blocking context.
+    pub fn shutdown(&self) {
+        let handle = self.thread.lock().ok().and_then(|mut h| h.take());
+        if let Some(h) = handle {
+            let _ = self.jobs.send(Box::new(|sim: &mut Sim| sim.quit = true));
+            let _ = h.join();
+        }
+    }
+}
+
+/// Measures steps/s and simulated/wall time over a short window.
+#[derive(Debug, Clone, Copy)]
+struct RateMeter {
+    since: Instant,
+    steps0: u64,
+    sim_t0: f64,
+}
+
+impl RateMeter {
+    fn new(now: Instant, session: &Session) -> Self {
+        Self {
+            since: now,
+            steps0: session.world.state.step,
+            sim_t0: session.world.state.t,
+        }
+    }
+}
+
+/// Fixed wall-clock deadlines: frame k is due at `t0 + k·period`.
+#[derive(Debug, Clone, Copy)]
+struct Schedule {
+    t0: Instant,
+    /// Wall seconds between frames.
+    period: f64,
+    /// Index of the frame due next.
+    k: u64,
+    /// [`Pacing::RealTime`]: the step count at `t0` (frame k shows step
+    /// `step0 + round(k·period/dt)`).
+    step0: u64,
+}
+
+impl Schedule {
+    fn new(t0: Instant, step0: u64, period: f64) -> Self {
+        Self {
+            t0,
+            period,
+            k: 1,
+            step0,
+        }
+    }
+
+    fn due(&self) -> Instant {
+        self.at(self.k)
+    }
+
+    fn at(&self, k: u64) -> Instant {
+        self.t0 + Duration::from_secs_f64(k as f64 * self.period)
+    }
+
+    /// The step the frame due next should show in real time.
+    fn target_step(&self, dt: f64) -> u64 {
+        self.step0 + (self.k as f64 * self.period / dt).round() as u64
+    }
+
+    /// Moves to the first deadline after `now` (a frame was just published
+    /// for the current one); returns how many deadlines were skipped.
+    fn advance_past(&mut self, now: Instant) -> u64 {
+        let el = now.saturating_duration_since(self.t0).as_secs_f64();
+        let next = ((el / self.period).floor() as u64 + 1).max(self.k + 1);
+        let missed = next - self.k - 1;
+        self.k = next;
+        missed
+    }
+}
+
+/// An open recording (cargo feature `rerun`).
+#[cfg(feature = "rerun")]
+struct Recording {
+    sink: crate::io::rerun::RerunSink,
+    path: PathBuf,
+}
+
+/// Why a control command or a recording request was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SimError {
+    #[error("the simulation stopped ({0}); reset or load a scene to go on")]
+    Unstable(String),
+    #[error("already recording to {0}")]
+    AlreadyRecording(String),
+    #[error("not recording")]
+    NotRecording,
+    #[error("recording failed: {0}")]
+    Sink(String),
+}
+
+/// The flow-slice output of the sim thread.
+struct FlowState {
+    tx: watch::Sender<Option<Arc<FlowSlice>>>,
+    /// (scene_gen, step) of the last sample; `None` when the watch holds none.
+    last: Option<(u32, u64)>,
+    /// When the last sample was taken.
+    at: Option<Instant>,
+    count: u64,
+    cost_s: f64,
+}
+
+/// The state the sim thread owns. Reached only through [`Runner::call`].
+pub struct Sim {
+    /// The running scene. Jobs may read it freely; jobs that change the
+    /// state should go through the methods below so frames and stats follow.
+    pub session: Session,
+    running: bool,
+    pacing: Pacing,
+    frames_tx: watch::Sender<Arc<Published>>,
+    stats_tx: watch::Sender<Stats>,
+    flow: FlowState,
+    seq: u64,
+    started: Instant,
+    /// When the next frames are due.
+    sched: Schedule,
+    /// Running estimate of the wall time of one step, s (`None` until a
+    /// chunk was measured; reset whenever the scene or Δt changes).
+    step_cost: Option<f64>,
+    /// Steps since the last output point (guard and recording).
+    since_output: u64,
+    frames_missed: u64,
+    frames_late: u64,
+    /// Largest frame lateness in the current / last measuring window, s.
+    late_max: f64,
+    late_max_window: f64,
+    meter: RateMeter,
+    steps_per_second: f64,
+    real_time_factor: f64,
+    keeping_real_time: bool,
+    #[cfg(feature = "rerun")]
+    recording: Option<Recording>,
+    #[cfg(not(feature = "rerun"))]
+    recording: Option<std::convert::Infallible>,
+    record_error: Option<String>,
+    quit: bool,
+}
+
+impl std::fmt::Debug for Sim {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Sim")
+            .field("scene", &self.session.scene.name)
+            .field("running", &self.running)
+            .field("pacing", &self.pacing)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Stats {
+    fn of(session: &mut Session, running: bool, pacing: Pacing) -> Self {
+        let w = &mut session.world;
+        let diag = w.diagnostics();
+        Stats {
+            scene_gen: session.scene_gen,
+            time: w.state.t,
+            steps: w.state.step,
+            steps_per_second: 0.0,
+            diag,
+            omega_max: w.omega_max(),
+            dt: w.params.dt,
+            dt_limit: w.dt_limit(),
+            stable: w.stable,
+            trip: w.trip.map(|t| t.to_string()),
+            running,
+            pacing,
+            real_time_factor: 0.0,
+            keeping_real_time: true,
+            uptime_s: 0.0,
+            frames_published: 0,
+            frames_missed: 0,
+            frame_late_max_s: 0.0,
+            frames_late: 0,
+            step_cost_s: 0.0,
+            flow_slices: 0,
+            flow_slice_cost_s: 0.0,
+            recording: None,
+            record_error: None,
+        }
+    }
+}
+
+impl Sim {
+    /// The thread's loop: every pending job first, then one chunk of steps
+    /// or a due frame; waits for jobs only when there is nothing to step.
+    fn run(&mut self, rx: mpsc::Receiver<Job>) {
+        use mpsc::RecvTimeoutError::{Disconnected, Timeout};
+        while !self.quit {
+            if !self.running {
+                // Paused: nothing to do until someone asks.
+                match rx.recv() {
+                    Ok(job) => job(self),
+                    Err(_) => break,
+                }
+                continue;
+            }
+            match rx.try_recv() {
+                Ok(job) => {
+                    job(self);
+                    continue;
+                }
+                Err(mpsc::TryRecvError::Disconnected) => break,
+                Err(mpsc::TryRecvError::Empty) => {}
+            }
+            let wait = self.advance();
+            if !wait.is_zero() {
+                match rx.recv_timeout(wait) {
+                    Ok(job) => job(self),
+                    Err(Timeout) => {}
+                    Err(Disconnected) => break,
+                }
+            }
+        }
+        let _ = self.finish_recording();
+    }
+
+    /// While playing: publishes the frame if it is due, else steps one chunk
+    /// that ends before the deadline. Returns how long to wait before the
+    /// next call (zero: call again at once).
+    fn advance(&mut self) -> Duration {
+        let now = Instant::now();
+        let until_due = self.sched.due().saturating_duration_since(now).as_secs_f64();
+        let dt = self.session.world.params.dt;
+        let step = self.session.world.state.step;
+        // Steps wanted before the frame due next (real time), or no limit.
+        let wanted = match self.pacing {
+            Pacing::Fast => u64::MAX,
+            Pacing::RealTime => self.sched.target_step(dt).saturating_sub(step),
+        };
+        let cost = self.step_cost.unwrap_or(0.0);
+        // Due: the deadline has passed, or one more step would end further
+        // past it than we are before it now.
+        if until_due <= 0.0 || (wanted > 0 && until_due < 0.5 * cost) {
+            self.publish_due(now);
+            return Duration::ZERO;
+        }
+        if wanted == 0 {
+            // Real time and ahead: sleep (listening for jobs) until due.
+            return Duration::from_secs_f64(until_due);
+        }
+        let per = self.session.steps_per_frame();
+        let fit = match self.step_cost {
+            // The first chunk of a scene measures the cost with one step.
+            None => 1,
+            Some(c) => {
+                // Aim a long chunk at 3/4 of the time left and the next ones
+                // at 3/4 of what is left then, so that an estimate a little
+                // too low never makes the frame late by much.
+                let fits = until_due / c;
+                let aimed = (AIM * fits) as u64;
+                if aimed >= 2 { aimed } else { (fits as u64).max(1) }
+            }
+        };
+        let n = fit.min(wanted).min(per.saturating_sub(self.since_output).max(1));
+        let t = Instant::now();
+        let rep = self.session.step_n(n);
+        self.since_output += rep.steps;
+        let mut good = rep.stable;
+        if good && self.since_output >= per {
+            self.output_point();
+            good = self.session.world.stable;
+        }
+        let end = Instant::now();
+        if rep.steps > 0 {
+            let c = end.duration_since(t).as_secs_f64() / rep.steps as f64;
+            self.step_cost = Some(match self.step_cost {
+                None => c,
+                Some(old) => old + COST_SMOOTHING * (c - old),
+            });
+        }
+        self.measure(end);
+        if !good {
+            // The guard restored the last good state: stop there.
+            self.running = false;
+            self.steps_per_second = 0.0;
+            self.publish_now();
+            self.refresh_stats();
+        }
+        Duration::ZERO
+    }
+
+    /// Every `steps_per_frame` steps (the scene's output rate in simulated
+    /// time): the guard, and the frame for the recording.
+    fn output_point(&mut self) {
+        self.since_output = 0;
+        if !self.session.world.check_and_snapshot() {
+            return;
+        }
+        if self.recording.is_some() {
+            let diag = self.session.world.diagnostics();
+            let frame = self.session.frame_with(diag);
+            self.record(&frame);
+        }
+    }
+
+    /// Publishes the frame due now and moves the schedule on.
+    fn publish_due(&mut self, now: Instant) {
+        let late = now.saturating_duration_since(self.sched.due()).as_secs_f64();
+        self.late_max = self.late_max.max(late);
+        if late > self.step_cost.unwrap_or(0.0) {
+            self.frames_late += 1;
+        }
+        let diag = self.session.world.diagnostics();
+        let frame = self.session.frame_with(diag);
+        self.publish(&frame);
+        self.sample_flow(false);
+        self.frames_missed += self.sched.advance_past(now);
+        if self.pacing == Pacing::RealTime {
+            let dt = self.session.world.params.dt;
+            let behind = self.sched.target_step(dt).saturating_sub(frame.step) as f64 * dt;
+            if behind > MAX_LAG.as_secs_f64() + self.sched.period {
+                // Too slow for real time: drop the debt (keep the deadlines'
+                // phase) instead of catching up in a burst.
+                let k = self.sched.k - 1;
+                self.sched = Schedule::new(self.sched.at(k), frame.step, self.sched.period);
+            }
+        }
+        self.refresh_stats_with(diag);
+    }
+
+    fn measure(&mut self, now: Instant) {
+        let el = now.duration_since(self.meter.since).as_secs_f64();
+        if el >= RATE_WINDOW_S {
+            let st = &self.session.world.state;
+            self.steps_per_second = (st.step.saturating_sub(self.meter.steps0)) as f64 / el;
+            self.real_time_factor = (st.t - self.meter.sim_t0) / el;
+            self.keeping_real_time = self.real_time_factor >= REAL_TIME_TOLERANCE;
+            self.meter = RateMeter::new(now, &self.session);
+            self.late_max_window = self.late_max;
+            self.late_max = 0.0;
+        }
+    }
+
+    /// Restarts the frame schedule from now (play, reset, a new scene or Δt)
+    /// and forgets the step cost when the work per step may have changed.
+    fn reschedule(&mut self) {
+        let period = match self.pacing {
+            Pacing::Fast => 1.0 / MAX_PUBLISH_HZ,
+            Pacing::RealTime => {
+                let interval = self.session.steps_per_frame() as f64 * self.session.world.params.dt;
+                interval.max(1.0 / MAX_PUBLISH_HZ)
+            }
+        };
+        self.sched = Schedule::new(Instant::now(), self.session.world.state.step, period);
+        self.since_output = 0;
+    }
+
+    fn restart_clocks(&mut self) {
+        self.meter = RateMeter::new(Instant::now(), &self.session);
+        self.reschedule();
+    }
+
+    fn publish(&mut self, frame: &Frame) {
+        self.seq += 1;
+        let p = Published {
+            seq: self.seq,
+            scene_gen: frame.scene_gen,
+            step: frame.step,
+            sim_time: frame.sim_time,
+            bytes: Bytes::from(frame.encode()),
+        };
+        // `send_replace` works with or without receivers and never waits.
+        self.frames_tx.send_replace(Arc::new(p));
+    }
+
+    /// Publishes (and records) the current state right away.
+    fn publish_now(&mut self) {
+        let diag = self.session.world.diagnostics();
+        let frame = self.session.frame_with(diag);
+        self.record(&frame);
+        self.publish(&frame);
+        self.sample_flow(true);
+    }
+
+    /// Publishes a flow slice of the current state if the scene has a fluid,
+    /// the state is not the one sampled last, and (unless `now_anyway`)
+    /// [`FLOW_SLICE_PERIOD`] has passed since the last sample. A scene
+    /// without a fluid only clears the watch, once.
+    fn sample_flow(&mut self, now_anyway: bool) {
+        let fl = &mut self.flow;
+        if self.session.coupling.is_none() {
+            if fl.last.take().is_some() {
+                fl.tx.send_replace(None);
+            }
+            return;
+        }
+        let key = (self.session.scene_gen, self.session.world.state.step);
+        if fl.last == Some(key) {
+            return;
+        }
+        let t = Instant::now();
+        if !now_anyway
+            && fl
+                .at
+                .is_some_and(|a| t.saturating_duration_since(a) < FLOW_SLICE_PERIOD)
+        {
+            return;
+        }
+        let slice = FlowSlice::sample(&self.session).map(Arc::new);
+        fl.cost_s = t.elapsed().as_secs_f64();
+        fl.at = Some(t);
+        fl.last = Some(key);
+        fl.count += 1;
+        fl.tx.send_replace(slice);
+    }
+
+    fn refresh_stats(&mut self) {
+        let diag = self.session.world.diagnostics();
+        self.refresh_stats_with(diag);
+    }
+
+    fn refresh_stats_with(&mut self, diag: Diagnostics) {
+        let w = &self.session.world;
+        let s = Stats {
+            scene_gen: self.session.scene_gen,
+            time: w.state.t,
+            steps: w.state.step,
+            steps_per_second: if self.running { self.steps_per_second } else { 0.0 },
+            diag,
+            omega_max: w.omega_max(),
+            dt: w.params.dt,
+            dt_limit: w.dt_limit(),
+            stable: w.stable,
+            trip: w.trip.map(|t| t.to_string()),
+            running: self.running,
+            pacing: self.pacing,
+            real_time_factor: self.real_time_factor,
+            keeping_real_time: self.keeping_real_time,
+            uptime_s: self.started.elapsed().as_secs_f64(),
+            frames_published: self.seq,
+            frames_missed: self.frames_missed,
+            frame_late_max_s: self.late_max_window.max(self.late_max),
+            frames_late: self.frames_late,
+            step_cost_s: self.step_cost.unwrap_or(0.0),
+            flow_slices: self.flow.count,
+            flow_slice_cost_s: self.flow.cost_s,
+            recording: self.recording_path(),
+            record_error: self.record_error.clone(),
+        };
+        self.stats_tx.send_replace(s);
+    }
+
+    pub fn running(&self) -> bool {
+        self.running
+    }
+
+    pub fn pacing(&self) -> Pacing {
+        self.pacing
+    }
+
+    /// Starts (or keeps) playing, optionally switching the pacing.
+    pub fn play(&mut self, pacing: Option<Pacing>) -> Result<(), SimError> {
+        if let Some(t) = self.session.world.trip {
+            return Err(SimError::Unstable(t.to_string()));
+        }
+        if let Some(p) = pacing {
+            self.pacing = p;
+        }
+        if !self.running {
+            self.running = true;
+            self.steps_per_second = 0.0;
+            self.keeping_real_time = true;
+        }
+        self.restart_clocks();
+        Ok(())
+    }
+
+    pub fn pause(&mut self) {
+        self.running = false;
+        self.steps_per_second = 0.0;
+        self.publish_now();
+    }
+
+    /// Manual stepping: `n` steps now, then a frame.
+    pub fn step(&mut self, n: u64) -> Result<u64, SimError> {
+        if let Some(t) = self.session.world.trip {
+            return Err(SimError::Unstable(t.to_string()));
+        }
+        let rep = self.session.step_n(n);
+        self.session.world.check_and_snapshot();
+        self.since_output = 0;
+        if !self.session.world.stable {
+            self.running = false;
+        }
+        self.publish_now();
+        Ok(rep.steps)
+    }
+
+    /// Back to t = 0 with the current parameters; the guard is re-armed.
+    pub fn reset(&mut self) {
+        self.session.reset();
+        self.restart_clocks();
+        self.publish_now();
+    }
+
+    /// Validates and applies a parameter change between two steps.
+    pub fn set_params(&mut self, up: &ParamsUpdate) -> Result<Params, ParamError> {
+        let p = self.session.world.apply_params(up)?;
+        #[cfg(feature = "rerun")]
+        if let Some(r) = &mut self.recording {
+            let st = &self.session.world.state;
+            r.sink.log_params(&p, st.t, st.step);
+        }
+        // Δt sets the real-time period; the scheme and k the cost of a step.
+        self.step_cost = None;
+        self.reschedule();
+        Ok(p)
+    }
+
+    /// Replaces the running scene (built off-thread by the caller). Any
+    /// recording of the old scene is finished first; returns its file.
+    pub fn load(&mut self, mut session: Session) -> Option<PathBuf> {
+        let finished = self.finish_recording().ok().flatten();
+        session.scene_gen = self.session.scene_gen.wrapping_add(1);
+        self.session = session;
+        self.step_cost = None;
+        self.restart_clocks();
+        self.publish_now();
+        finished
+    }
+
+    fn recording_path(&self) -> Option<PathBuf> {
+        #[cfg(feature = "rerun")]
+        {
+            self.recording.as_ref().map(|r| r.path.clone())
+        }
+        #[cfg(not(feature = "rerun"))]
+        {
+            None
+        }
+    }
+
+    /// Feeds a frame to the recording; a failing sink ends the recording and
+    /// leaves its reason in the stats (the simulation goes on).
+    fn record(&mut self, frame: &Frame) {
+        #[cfg(feature = "rerun")]
+        if let Some(r) = &mut self.recording
+            && let Err(e) = crate::run::sink::FrameSink::frame(&mut r.sink, &self.session, frame)
+        {
+            self.record_error = Some(e.to_string());
+            self.recording = None;
+        }
+        #[cfg(not(feature = "rerun"))]
+        let _ = frame;
+    }
+
+    /// Finishes the open recording, if any; returns its file.
+    fn finish_recording(&mut self) -> Result<Option<PathBuf>, SimError> {
+        #[cfg(feature = "rerun")]
+        if let Some(mut r) = self.recording.take() {
+            crate::run::sink::FrameSink::finish(&mut r.sink, &self.session).map_err(|e| {
+                self.record_error = Some(e.to_string());
+                SimError::Sink(e.to_string())
+            })?;
+            return Ok(Some(r.path));
+        }
+        Ok(None)
+    }
+
+    /// Starts recording the running scene to `path` (chosen by the server,
+    /// never by a client).
+    #[cfg(feature = "rerun")]
+    pub fn start_recording(&mut self, path: PathBuf) -> Result<PathBuf, SimError> {
+        if let Some(r) = &self.recording {
+            return Err(SimError::AlreadyRecording(r.path.display().to_string()));
+        }
+        let mut sink = crate::io::rerun::RerunSink::create(&path, &self.session)
+            .map_err(|e| SimError::Sink(e.to_string()))?;
+        let st = &self.session.world.state;
+        sink.log_params(&self.session.world.params, st.t, st.step);
+        self.record_error = None;
+        self.recording = Some(Recording {
+            sink,
+            path: path.clone(),
+        });
+        Ok(path)
+    }
+
+    /// Stops the recording and flushes its file.
+    #[cfg(feature = "rerun")]
+    pub fn stop_recording(&mut self) -> Result<PathBuf, SimError> {
+        self.finish_recording()?.ok_or(SimError::NotRecording)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const P: f64 = 1.0 / 60.0;
+
+    fn at(t0: Instant, s: f64) -> Instant {
+        t0 + Duration::from_secs_f64(s)
+    }
+
+    /// Deadlines stay on the grid t0 + k·P whatever happened before: a late
+    /// frame does not push the next ones, missed deadlines are skipped and
+    /// counted, an early frame does not publish twice for one deadline.
+    #[test]
+    fn schedule_keeps_fixed_deadlines() {
+        let t0 = Instant::now();
+        let mut s = Schedule::new(t0, 0, P);
+        assert_eq!(s.due(), at(t0, P));
+        // Published 3 ms late: the next deadline is still 2P.
+        assert_eq!(s.advance_past(at(t0, P + 0.003)), 0);
+        assert_eq!((s.k, s.due()), (2, at(t0, 2.0 * P)));
+        // Busy until 5.5 P: the frame for deadline 2 went out then; 3, 4 and
+        // 5 are skipped, 6 is next.
+        assert_eq!(s.advance_past(at(t0, 5.5 * P)), 3);
+        assert_eq!(s.due(), at(t0, 6.0 * P));
+        // Published a little early for deadline 6: 7 is next, nothing missed.
+        assert_eq!(s.advance_past(at(t0, 5.9 * P)), 0);
+        assert_eq!(s.due(), at(t0, 7.0 * P));
+        // After many frames the deadline has not drifted.
+        for k in 7..10_000u64 {
+            s.advance_past(at(t0, k as f64 * P + 1e-4));
+        }
+        assert_eq!(s.due(), at(t0, 10_000.0 * P));
+    }
+
+    /// Real time: frame k shows the step k output intervals after the start.
+    #[test]
+    fn real_time_targets_follow_the_deadlines() {
+        let dt = 1e-3;
+        let per = 17;
+        let mut s = Schedule::new(Instant::now(), 100, per as f64 * dt);
+        assert_eq!(s.target_step(dt), 100 + per);
+        s.k = 1000;
+        assert_eq!(s.target_step(dt), 100 + 1000 * per);
+    }
+}

@@ -1,0 +1,904 @@
+//! The stepper's force kernel: spring forces in one pass over fixed vertex
+//! blocks, parallel and deterministic.
+//!
+//! `ForcePlan` is built once per topology. Vertices are cut into blocks of
+//! `BLOCK_VERTS` consecutive indices (a constant, not a function of the thread
+//! count). A spring whose two ends lie in one block is an *inner* spring of that
+//! block: it is evaluated once and scattered to both ends. A spring that joins
+//! two blocks is a *ghost* of each: both blocks evaluate it (same formula, same
+//! bits) and each adds the force to its own end only. So a block writes only its
+//! own slice of the output, needs no second pass and no edge buffer, and every
+//! vertex sums its springs in an order fixed by the plan: 1 and 2 threads give
+//! the same bits. Mesh generators number vertices row by row and edges sorted,
+//! so ghosts are a few percent of the springs (two rows per block seam on a
+//! grid). Springs with both ends fixed are left out (their force reaches no
+//! moving vertex).
+//!
+//! On CPUs with AVX-512 F + VL (checked at run time; the binary stays plain
+//! x86-64) the Model-II loop takes four springs per round in 256-bit lanes:
+//! positions loaded as (x, y, z, 0) with masked loads, transposed for q = |d|²,
+//! then l0 / sqrt(q) with the scalar loop's operations in the same order, so
+//! the lanes give the scalar loop's bits and results do not depend on the CPU
+//! (test `avx512_loop_is_bitwise_the_scalar_loop`). Forces are summed in a
+//! per-thread (x, y, z, 0) accumulator, so every scatter is one full-width add
+//! that store-forwards, and a branch-free epilogue scales by 1/m. Elsewhere,
+//! and for the other spring laws, a scalar loop runs. `DRAPE_KERNEL=baseline`
+//! forces the scalar loop; `DRAPE_KERNEL=avx512-rsqrt` replaces the square
+//! root and division by `vrsqrt14pd` and two Newton steps (a few ulp off, not
+//! the same bits; measured no faster here, so it is opt-in only).
+
+use crate::sim::model::{SpringModel, Springs, spring_force};
+
+/// Vertices per block. Fixed, so the summation order does not depend on threads.
+pub const BLOCK_VERTS: usize = 2048;
+/// Below this many springs the blocks run on the calling thread: a rayon
+/// dispatch costs a few microseconds, more than the whole evaluation.
+const PAR_MIN_SPRINGS: usize = 8192;
+
+/// The springs of a topology sorted into vertex blocks (see the module docs).
+#[derive(Debug, Clone, Default)]
+pub struct ForcePlan {
+    n_verts: usize,
+    n_springs: usize,
+    n_blocks: usize,
+    /// Block b's inner springs are `inner_off[b]..inner_off[b + 1]`.
+    inner_off: Vec<usize>,
+    inner: SpanData,
+    /// Block b's ghosts are `ghost_off[b]..ghost_off[b + 1]`, stored as
+    /// (own end, other end).
+    ghost_off: Vec<usize>,
+    ghost: SpanData,
+    uniform: bool,
+}
+
+/// Copies of the spring data in plan order (flat, for the inner loop), plus
+/// the spring index for the general spring laws.
+#[derive(Debug, Clone, Default)]
+struct SpanData {
+    ends: Vec<[u32; 2]>,
+    rest: Vec<f64>,
+    stiff: Vec<f64>,
+    id: Vec<u32>,
+}
+
+impl SpanData {
+    fn span(&self, r: std::ops::Range<usize>, uniform: bool) -> Span<'_> {
+        Span {
+            ends: &self.ends[r.clone()],
+            rest: &self.rest[r.clone()],
+            stiff: if uniform { None } else { Some(&self.stiff[r]) },
+        }
+    }
+
+    fn push(&mut self, ends: [u32; 2], springs: &Springs, s: usize) {
+        self.ends.push(ends);
+        self.rest.push(springs.rest_len[s]);
+        self.stiff.push(springs.stiffness[s]);
+        self.id.push(s as u32);
+    }
+}
+
+impl ForcePlan {
+    /// Sorts `springs` into blocks; `is_fixed[v]` marks vertices that springs
+    /// do not move (their output is 0).
+    pub fn new(springs: &Springs, is_fixed: &[bool]) -> Self {
+        let n = is_fixed.len();
+        let n_blocks = n.div_ceil(BLOCK_VERTS).max(1);
+        let mut inner: Vec<Vec<usize>> = vec![Vec::new(); n_blocks];
+        let mut ghost: Vec<Vec<(usize, bool)>> = vec![Vec::new(); n_blocks];
+        for (s, &[i, j]) in springs.ends.iter().enumerate() {
+            let (i, j) = (i as usize, j as usize);
+            if is_fixed[i] && is_fixed[j] {
+                continue;
+            }
+            let (bi, bj) = (i / BLOCK_VERTS, j / BLOCK_VERTS);
+            if bi == bj {
+                inner[bi].push(s);
+            } else {
+                ghost[bi].push((s, false));
+                ghost[bj].push((s, true));
+            }
+        }
+        let mut plan = ForcePlan {
+            n_verts: n,
+            n_springs: springs.len(),
+            n_blocks,
+            inner_off: vec![0],
+            ghost_off: vec![0],
+            uniform: springs.uniform(),
+            ..Default::default()
+        };
+        for b in 0..n_blocks {
+            for &s in &inner[b] {
+                plan.inner.push(springs.ends[s], springs, s);
+            }
+            for &(s, flipped) in &ghost[b] {
+                let [i, j] = springs.ends[s];
+                plan.ghost.push(if flipped { [j, i] } else { [i, j] }, springs, s);
+            }
+            plan.inner_off.push(plan.inner.ends.len());
+            plan.ghost_off.push(plan.ghost.ends.len());
+        }
+        plan
+    }
+
+    /// Number of vertices the plan was built for.
+    pub fn n_verts(&self) -> usize {
+        self.n_verts
+    }
+
+    /// Number of spring evaluations one force evaluation does (ghosts twice).
+    pub fn evaluations(&self) -> usize {
+        self.inner.ends.len() + self.ghost.ends.len()
+    }
+
+    /// Ghost evaluations (springs evaluated by both of their blocks).
+    pub fn ghosts(&self) -> usize {
+        self.ghost.ends.len()
+    }
+
+    /// True when the plan was built for these springs (same count; the plan
+    /// keeps copies of the rest data).
+    pub fn matches(&self, springs: &Springs, n_verts: usize) -> bool {
+        self.n_springs == springs.len() && self.n_verts == n_verts
+    }
+
+    /// `out` (3 n) = the spring force on every moving vertex times
+    /// `inv_mass[v]` when given (pass k / m and `None` for uniform masses);
+    /// 0 on fixed vertices. `springs` must be those the plan was built from.
+    #[allow(clippy::too_many_arguments)]
+    pub fn accel(
+        &self,
+        model: SpringModel,
+        k: f64,
+        springs: &Springs,
+        is_fixed: &[bool],
+        inv_mass: Option<&[f64]>,
+        x: &[f64],
+        out: &mut [f64],
+    ) {
+        let mut none: [&mut [f64]; 4] = [&mut [], &mut [], &mut [], &mut []];
+        let skip = |_: usize, _: &mut [f64], _: &mut [&mut [f64]; 4]| {};
+        self.accel_fused(model, k, springs, is_fixed, inv_mass, x, out, &mut none, &skip);
+    }
+
+    /// As `accel`, and as soon as a block of `out` is final calls
+    /// `post(offset, out_block, extra_blocks)`, where `extra_blocks` are the
+    /// blocks at the same offset of the four `extra` arrays (each either
+    /// empty or 3 n long; an empty array gives empty blocks). `out` may be
+    /// empty: each block's forces then live in per-thread scratch only while
+    /// `post` runs (one vector less to stream). Blocks run in
+    /// parallel, so `post` sees only its own blocks; it may read anything
+    /// else through shared captures, except `x` entries it is about to
+    /// overwrite elsewhere. Integrators use this to fuse their stage update
+    /// with the force evaluation while the block is in cache.
+    #[allow(clippy::too_many_arguments)]
+    pub fn accel_fused(
+        &self,
+        model: SpringModel,
+        k: f64,
+        springs: &Springs,
+        is_fixed: &[bool],
+        inv_mass: Option<&[f64]>,
+        x: &[f64],
+        out: &mut [f64],
+        extra: &mut [&mut [f64]; 4],
+        post: &BlockPost,
+    ) {
+        // Hard checks: the vector kernel relies on them for its unchecked loads.
+        assert!(
+            self.matches(springs, is_fixed.len()),
+            "force plan built for other springs"
+        );
+        let n3 = 3 * self.n_verts;
+        assert!(x.len() == n3 && (out.len() == n3 || out.is_empty()));
+        assert!(extra.iter().all(|e| e.is_empty() || e.len() == n3));
+        let simd = Simd::detect();
+        let run = |b: usize, ob: &mut [f64], mut eb: [&mut [f64]; 4]| {
+            if !ob.is_empty() {
+                self.block(simd, model, k, springs, is_fixed, inv_mass, x, b, ob);
+                post(b * 3 * BLOCK_VERTS, ob, &mut eb);
+                return;
+            }
+            // No output array: the block's forces live in per-thread scratch
+            // only as long as `post` needs them (one vector less to stream).
+            let len = 3 * BLOCK_VERTS.min(self.n_verts - b * BLOCK_VERTS);
+            DV_SCRATCH.with(|cell| {
+                let mut private;
+                let mut guard = cell.try_borrow_mut();
+                let buf: &mut Vec<f64> = match guard {
+                    Ok(ref mut g) => g,
+                    Err(_) => {
+                        private = Vec::new();
+                        &mut private
+                    }
+                };
+                buf.resize(3 * BLOCK_VERTS, 0.0);
+                let ob = &mut buf[..len];
+                self.block(simd, model, k, springs, is_fixed, inv_mass, x, b, ob);
+                post(b * 3 * BLOCK_VERTS, ob, &mut eb);
+            });
+        };
+        let [e0, e1, e2, e3] = extra;
+        let parallel = self.n_springs >= PAR_MIN_SPRINGS && self.n_blocks > 1;
+        split_blocks(0, self.n_blocks, out, [e0, e1, e2, e3], parallel, &run);
+    }
+
+    /// One block: zero, inner springs, ghosts, then mass scaling.
+    #[allow(clippy::too_many_arguments, unsafe_code)]
+    fn block(
+        &self,
+        simd: Simd,
+        model: SpringModel,
+        k: f64,
+        springs: &Springs,
+        is_fixed: &[bool],
+        inv_mass: Option<&[f64]>,
+        x: &[f64],
+        b: usize,
+        out: &mut [f64],
+    ) {
+        let v0 = b * BLOCK_VERTS;
+        let inner = self.inner_off[b]..self.inner_off[b + 1];
+        let ghost = self.ghost_off[b]..self.ghost_off[b + 1];
+        if model == SpringModel::Fabric {
+            let (ui, ug) = (
+                self.inner.span(inner, self.uniform),
+                self.ghost.span(ghost, self.uniform),
+            );
+            #[cfg(target_arch = "x86_64")]
+            if matches!(simd, Simd::Avx512 | Simd::Avx512Rsqrt) {
+                // SAFETY: AVX-512 F + VL were detected (`Simd::detect`); the
+                // plan's spans keep the block invariants (`ForcePlan::new`) and
+                // `accel` checked that x and out cover every vertex.
+                unsafe {
+                    x86::fabric_block_avx512(
+                        simd == Simd::Avx512Rsqrt,
+                        k,
+                        ui,
+                        ug,
+                        x,
+                        v0,
+                        is_fixed,
+                        inv_mass,
+                        out,
+                    )
+                };
+                return;
+            }
+            let _ = simd;
+            out.fill(0.0);
+            fabric_scalar(k, ui, false, x, v0, out);
+            fabric_scalar(k, ug, true, x, v0, out);
+        } else {
+            out.fill(0.0);
+            general(model, k, springs, &self.inner, inner, false, x, v0, out);
+            general(model, k, springs, &self.ghost, ghost, true, x, v0, out);
+        }
+        for (lv, o) in out.chunks_exact_mut(3).enumerate() {
+            let v = v0 + lv;
+            if is_fixed[v] {
+                o.fill(0.0);
+            } else if let Some(im) = inv_mass {
+                let w = im[v];
+                o[0] *= w;
+                o[1] *= w;
+                o[2] *= w;
+            }
+        }
+    }
+}
+
+thread_local! {
+    /// Per-thread block output of `ForcePlan::accel_fused` without an output
+    /// array (3 per vertex of one block); allocated once per thread.
+    static DV_SCRATCH: std::cell::RefCell<Vec<f64>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// The per-block callback of `ForcePlan::accel_fused`.
+pub type BlockPost<'a> = dyn Fn(usize, &mut [f64], &mut [&mut [f64]; 4]) + Sync + 'a;
+
+/// Runs `run(b, out_block, extra_blocks)` for blocks `b0..b1` of `out` (and of
+/// each non-empty `extra`, whose blocks line up with `out`'s), halving the
+/// range with `rayon::join` when `parallel`. The split points are those of
+/// the fixed blocks, so no result depends on the thread count; nothing is
+/// allocated.
+fn split_blocks<F>(b0: usize, b1: usize, out: &mut [f64], extra: [&mut [f64]; 4], parallel: bool, run: &F)
+where
+    F: Fn(usize, &mut [f64], [&mut [f64]; 4]) + Sync,
+{
+    if b1 - b0 == 1 {
+        run(b0, out, extra);
+        return;
+    }
+    let mid = b0 + (b1 - b0) / 2;
+    let at = 3 * (mid - b0) * BLOCK_VERTS;
+    let (lo, hi) = out.split_at_mut(at.min(out.len()));
+    let [a, b, c, d] = extra;
+    fn cut(e: &mut [f64], at: usize) -> (&mut [f64], &mut [f64]) {
+        let at = at.min(e.len());
+        e.split_at_mut(at)
+    }
+    let ((a0, a1), (b0_, b1_), (c0, c1), (d0, d1)) = (cut(a, at), cut(b, at), cut(c, at), cut(d, at));
+    if parallel {
+        rayon::join(
+            || split_blocks(b0, mid, lo, [a0, b0_, c0, d0], parallel, run),
+            || split_blocks(mid, b1, hi, [a1, b1_, c1, d1], parallel, run),
+        );
+    } else {
+        split_blocks(b0, mid, lo, [a0, b0_, c0, d0], parallel, run);
+        split_blocks(mid, b1, hi, [a1, b1_, c1, d1], parallel, run);
+    }
+}
+
+/// Springs of one block's inner or ghost list.
+#[derive(Clone, Copy)]
+struct Span<'a> {
+    ends: &'a [[u32; 2]],
+    rest: &'a [f64],
+    stiff: Option<&'a [f64]>,
+}
+
+/// Which instruction set the Model-II loop uses (detected once per call; the
+/// detection is a cached atomic load).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Simd {
+    Baseline,
+    /// AVX-512 lanes, exact square root and division: the same bits as
+    /// `Baseline`.
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
+    /// AVX-512 lanes with the refined reciprocal square root (opt-in).
+    #[cfg(target_arch = "x86_64")]
+    Avx512Rsqrt,
+}
+
+impl Simd {
+    fn detect() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f")
+                && std::arch::is_x86_feature_detected!("avx512vl")
+            {
+                match kernel_choice() {
+                    Choice::Baseline => {}
+                    Choice::Exact => return Simd::Avx512,
+                    Choice::Rsqrt => return Simd::Avx512Rsqrt,
+                }
+            }
+        }
+        Simd::Baseline
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[derive(Debug, Clone, Copy)]
+enum Choice {
+    Baseline,
+    Exact,
+    Rsqrt,
+}
+
+/// `DRAPE_KERNEL` (read once): `baseline` turns the AVX-512 loop off,
+/// `avx512-rsqrt` opts into the reciprocal-square-root variant; anything
+/// else (or unset) is the exact AVX-512 loop.
+#[cfg(target_arch = "x86_64")]
+fn kernel_choice() -> Choice {
+    static CHOICE: std::sync::OnceLock<Choice> = std::sync::OnceLock::new();
+    *CHOICE.get_or_init(|| match std::env::var("DRAPE_KERNEL").as_deref() {
+        Ok("baseline") => Choice::Baseline,
+        Ok("avx512-rsqrt") => Choice::Rsqrt,
+        _ => Choice::Exact,
+    })
+}
+
+/// Name of the Model-II kernel this CPU runs (`avx512`, `avx512-rsqrt` or
+/// `baseline`), for benchmark reports.
+pub fn kernel_isa() -> &'static str {
+    match Simd::detect() {
+        Simd::Baseline => "baseline",
+        #[cfg(target_arch = "x86_64")]
+        Simd::Avx512 => "avx512",
+        #[cfg(target_arch = "x86_64")]
+        Simd::Avx512Rsqrt => "avx512-rsqrt",
+    }
+}
+
+/// The portable Model-II loop over one span: f_i = k s (l0 / l − 1) d with
+/// d = x_i − x_j, added to end i and (inner springs) subtracted from end j,
+/// in `out` (3 per vertex of the block starting at `v0`).
+fn fabric_scalar(k: f64, span: Span, ghost: bool, x: &[f64], v0: usize, out: &mut [f64]) {
+    for s in 0..span.ends.len() {
+        let [i, j] = span.ends[s];
+        let (a, b) = (3 * i as usize, 3 * j as usize);
+        let pa: &[f64; 3] = x[a..a + 3].try_into().expect("3 coordinates");
+        let pb: &[f64; 3] = x[b..b + 3].try_into().expect("3 coordinates");
+        let d = [pa[0] - pb[0], pa[1] - pb[1], pa[2] - pb[2]];
+        let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        let mut c = k * (span.rest[s] / l - 1.0);
+        if let Some(st) = span.stiff {
+            c *= st[s];
+        }
+        let f = [c * d[0], c * d[1], c * d[2]];
+        let la = a - 3 * v0;
+        let oa: &mut [f64; 3] = (&mut out[la..la + 3]).try_into().expect("3 coordinates");
+        oa[0] += f[0];
+        oa[1] += f[1];
+        oa[2] += f[2];
+        if !ghost {
+            let lb = b - 3 * v0;
+            let ob: &mut [f64; 3] = (&mut out[lb..lb + 3]).try_into().expect("3 coordinates");
+            ob[0] -= f[0];
+            ob[1] -= f[1];
+            ob[2] -= f[2];
+        }
+    }
+}
+
+/// Any spring law, one spring at a time (`spring_force` of `model`).
+#[allow(clippy::too_many_arguments)]
+fn general(
+    model: SpringModel,
+    k: f64,
+    springs: &Springs,
+    data: &SpanData,
+    range: std::ops::Range<usize>,
+    ghost: bool,
+    x: &[f64],
+    v0: usize,
+    out: &mut [f64],
+) {
+    for p in range {
+        let [i, j] = data.ends[p];
+        let s = data.id[p] as usize;
+        let (a, b) = (3 * i as usize, 3 * j as usize);
+        let d = [x[a] - x[b], x[a + 1] - x[b + 1], x[a + 2] - x[b + 2]];
+        // A ghost stored as (j, i) sees d and d0 reversed; every law is odd
+        // in (d, d0), so the force on its own end is the same formula.
+        let d0 = springs.rest_vec[s];
+        let d0 = if springs.ends[s][0] == i {
+            d0
+        } else {
+            [-d0[0], -d0[1], -d0[2]]
+        };
+        let f = spring_force(model, k * data.stiff[p], d, data.rest[p], d0);
+        let la = 3 * (i as usize - v0);
+        for c in 0..3 {
+            out[la + c] += f[c];
+        }
+        if !ghost {
+            let lb = 3 * (j as usize - v0);
+            for c in 0..3 {
+                out[lb + c] -= f[c];
+            }
+        }
+    }
+}
+
+/// The AVX-512 Model-II block kernel (x86-64, chosen at run time).
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod x86 {
+    use super::{BLOCK_VERTS, Span};
+    use std::arch::x86_64::*;
+
+    thread_local! {
+        /// Per-thread block accumulator, 4 lanes per vertex (x, y, z, 0) so
+        /// each scatter is one full-width add to memory that store-forwards.
+        static ACC4: std::cell::RefCell<Vec<f64>> = std::cell::RefCell::new(vec![0.0; 4 * BLOCK_VERTS]);
+    }
+
+    /// One block of Model-II springs: inner springs scattered to both ends,
+    /// ghosts to their own end, then `out` = acc times the inverse mass (or
+    /// 1), 0 on fixed vertices.
+    ///
+    /// SAFETY: AVX-512 F + VL available; `x` holds every vertex a span end
+    /// names; inner ends and ghost own ends lie in `v0 .. v0 + out.len() / 3`
+    /// (a block of at most `BLOCK_VERTS`); rest and stiffness data as long
+    /// as the ends. `ForcePlan::new` builds spans that way.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn fabric_block_avx512(
+        rsqrt: bool,
+        k: f64,
+        inner: Span,
+        ghost: Span,
+        x: &[f64],
+        v0: usize,
+        is_fixed: &[bool],
+        inv_mass: Option<&[f64]>,
+        out: &mut [f64],
+    ) {
+        let nb = out.len() / 3;
+        debug_assert!(nb <= BLOCK_VERTS);
+        ACC4.with(|cell| {
+            let mut guard = cell.try_borrow_mut();
+            let mut private;
+            let acc: &mut Vec<f64> = match guard {
+                Ok(ref mut g) => g,
+                Err(_) => {
+                    private = vec![0.0; 4 * BLOCK_VERTS];
+                    &mut private
+                }
+            };
+            let acc = &mut acc[..4 * nb];
+            acc.fill(0.0);
+            // SAFETY: the caller's contract, passed on.
+            unsafe {
+                match (inner.stiff.is_some() || ghost.stiff.is_some(), rsqrt) {
+                    (false, false) => {
+                        span_avx512::<false, true, false>(k, inner, x, v0, acc);
+                        span_avx512::<true, true, false>(k, ghost, x, v0, acc);
+                    }
+                    (true, false) => {
+                        span_avx512::<false, false, false>(k, inner, x, v0, acc);
+                        span_avx512::<true, false, false>(k, ghost, x, v0, acc);
+                    }
+                    (false, true) => {
+                        span_avx512::<false, true, true>(k, inner, x, v0, acc);
+                        span_avx512::<true, true, true>(k, ghost, x, v0, acc);
+                    }
+                    (true, true) => {
+                        span_avx512::<false, false, true>(k, inner, x, v0, acc);
+                        span_avx512::<true, false, true>(k, ghost, x, v0, acc);
+                    }
+                }
+            }
+            let fixed = &is_fixed[v0..v0 + nb];
+            // SAFETY: AVX-512 F + VL (caller); acc holds 4 nb and out 3 nb values.
+            unsafe {
+                match inv_mass {
+                    None => epilogue(acc, fixed, None, out),
+                    Some(im) => epilogue(acc, fixed, Some(&im[v0..v0 + nb]), out),
+                }
+            }
+        });
+    }
+
+    /// out (3 per vertex) = acc (4 per vertex) times the inverse mass (or
+    /// 1), 0 on fixed vertices: one full-width load, multiply and 3-lane
+    /// masked store per vertex, no branches.
+    ///
+    /// SAFETY: AVX-512 F + VL available.
+    #[target_feature(enable = "avx512f,avx512vl")]
+    unsafe fn epilogue(acc: &[f64], fixed: &[bool], inv_mass: Option<&[f64]>, out: &mut [f64]) {
+        let nb = fixed.len();
+        assert!(acc.len() == 4 * nb && out.len() == 3 * nb);
+        assert!(inv_mass.is_none_or(|im| im.len() == nb));
+        let (ap, op) = (acc.as_ptr(), out.as_mut_ptr());
+        for lv in 0..nb {
+            // SAFETY: lv < nb; the lengths were checked above.
+            unsafe {
+                let a = _mm256_loadu_pd(ap.add(4 * lv));
+                let r = if fixed[lv] {
+                    _mm256_setzero_pd()
+                } else if let Some(im) = inv_mass {
+                    _mm256_mul_pd(a, _mm256_set1_pd(im[lv]))
+                } else {
+                    a
+                };
+                _mm256_mask_storeu_pd(op.add(3 * lv), 0b0111, r);
+            }
+        }
+    }
+
+    /// Position of vertex `v` as (x, y, z, 0).
+    ///
+    /// SAFETY: `3 v + 2 < x.len()`; AVX-512 F + VL available.
+    #[inline(always)]
+    unsafe fn load3(x: &[f64], v: u32) -> __m256d {
+        unsafe { _mm256_maskz_loadu_pd(0b0111, x.as_ptr().add(3 * v as usize)) }
+    }
+
+    /// c = k (l0 / l − 1) s for four springs from d = (dx, dy, dz, 0) each,
+    /// transposed to lanes. `RSQRT = false`: q = (dx² + dy²) + dz², l0 / sqrt(q)
+    /// — the scalar loop's operations in the same order, so the same bits.
+    /// `RSQRT = true`: 1 / l from `vrsqrt14pd` and two Newton steps
+    /// y ← y (3 − q y²) / 2 (relative error ≈ 2⁻⁵², not the same bits).
+    /// Returns c broadcast per spring.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512vl")]
+    fn coefficients<const RSQRT: bool>(
+        d: &[__m256d; 4],
+        k: __m256d,
+        rest: __m256d,
+        stiff: Option<__m256d>,
+    ) -> [__m256d; 4] {
+        let t0 = _mm256_unpacklo_pd(d[0], d[1]); // x0 x1 z0 z1
+        let t1 = _mm256_unpackhi_pd(d[0], d[1]); // y0 y1 0 0
+        let t2 = _mm256_unpacklo_pd(d[2], d[3]); // x2 x3 z2 z3
+        let t3 = _mm256_unpackhi_pd(d[2], d[3]); // y2 y3 0 0
+        let dx = _mm256_permute2f128_pd(t0, t2, 0x20);
+        let dy = _mm256_permute2f128_pd(t1, t3, 0x20);
+        let dz = _mm256_permute2f128_pd(t0, t2, 0x31);
+        let one = _mm256_set1_pd(1.0);
+        let mut c = if RSQRT {
+            let q = _mm256_fmadd_pd(dz, dz, _mm256_fmadd_pd(dy, dy, _mm256_mul_pd(dx, dx)));
+            let hq = _mm256_mul_pd(q, _mm256_set1_pd(0.5));
+            let mut y = _mm256_rsqrt14_pd(q);
+            for _ in 0..2 {
+                let yy = _mm256_mul_pd(y, y);
+                y = _mm256_mul_pd(y, _mm256_fnmadd_pd(hq, yy, _mm256_set1_pd(1.5)));
+            }
+            _mm256_mul_pd(k, _mm256_fmsub_pd(rest, y, one))
+        } else {
+            let q = _mm256_add_pd(
+                _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
+                _mm256_mul_pd(dz, dz),
+            );
+            let r = _mm256_div_pd(rest, _mm256_sqrt_pd(q));
+            _mm256_mul_pd(k, _mm256_sub_pd(r, one))
+        };
+        if let Some(s) = stiff {
+            c = _mm256_mul_pd(c, s);
+        }
+        [
+            _mm256_permute4x64_pd::<0x00>(c),
+            _mm256_permute4x64_pd::<0x55>(c),
+            _mm256_permute4x64_pd::<0xAA>(c),
+            _mm256_permute4x64_pd::<0xFF>(c),
+        ]
+    }
+
+    /// The span loop, four springs per round (`coefficients`), f = c d added
+    /// to acc[i] and, unless `GHOST`, subtracted from acc[j]. A short last
+    /// round pads with d = (1, 0, 0) lanes that are not scattered.
+    ///
+    /// SAFETY: as `fabric_block_avx512`, for this span.
+    #[target_feature(enable = "avx512f,avx512vl")]
+    unsafe fn span_avx512<const GHOST: bool, const UNIFORM: bool, const RSQRT: bool>(
+        k: f64,
+        span: Span,
+        x: &[f64],
+        v0: usize,
+        acc: &mut [f64],
+    ) {
+        let n = span.ends.len();
+        let kv = _mm256_set1_pd(k);
+        let ends = span.ends.as_ptr();
+        let rest = span.rest.as_ptr();
+        let stiff = span.stiff.map(|s| s.as_ptr());
+        let accp = acc.as_mut_ptr();
+        // SAFETY (all blocks below): indices < n address the span arrays;
+        // ends are vertices of x; scattered ends are in the block (caller).
+        macro_rules! scatter {
+            ($s:expr, $f:expr) => {
+                unsafe {
+                    let [i, j] = *ends.add($s);
+                    let f = $f;
+                    let pa = accp.add(4 * (i as usize - v0));
+                    _mm256_storeu_pd(pa, _mm256_add_pd(_mm256_loadu_pd(pa), f));
+                    if !GHOST {
+                        let pb = accp.add(4 * (j as usize - v0));
+                        _mm256_storeu_pd(pb, _mm256_sub_pd(_mm256_loadu_pd(pb), f));
+                    }
+                }
+            };
+        }
+        macro_rules! diff {
+            ($s:expr) => {
+                unsafe {
+                    let [i, j] = *ends.add($s);
+                    _mm256_sub_pd(load3(x, i), load3(x, j))
+                }
+            };
+        }
+        let mut s0 = 0;
+        while s0 + 4 <= n {
+            let d = [diff!(s0), diff!(s0 + 1), diff!(s0 + 2), diff!(s0 + 3)];
+            let rv = unsafe { _mm256_loadu_pd(rest.add(s0)) };
+            let sv = match stiff {
+                Some(p) if !UNIFORM => Some(unsafe { _mm256_loadu_pd(p.add(s0)) }),
+                _ => None,
+            };
+            let c = coefficients::<RSQRT>(&d, kv, rv, sv);
+            scatter!(s0, _mm256_mul_pd(c[0], d[0]));
+            scatter!(s0 + 1, _mm256_mul_pd(c[1], d[1]));
+            scatter!(s0 + 2, _mm256_mul_pd(c[2], d[2]));
+            scatter!(s0 + 3, _mm256_mul_pd(c[3], d[3]));
+            s0 += 4;
+        }
+        if s0 < n {
+            let m = n - s0;
+            let mut d = [_mm256_set_pd(0.0, 0.0, 0.0, 1.0); 4];
+            let (mut r, mut st) = ([1.0f64; 4], [1.0f64; 4]);
+            for l in 0..m {
+                d[l] = diff!(s0 + l);
+                // SAFETY: s0 + l < n.
+                unsafe {
+                    r[l] = *rest.add(s0 + l);
+                    if let Some(p) = stiff {
+                        st[l] = *p.add(s0 + l);
+                    }
+                }
+            }
+            // SAFETY: both arrays hold 4 f64.
+            let (rv, sv) = unsafe { (_mm256_loadu_pd(r.as_ptr()), _mm256_loadu_pd(st.as_ptr())) };
+            let c = coefficients::<RSQRT>(&d, kv, rv, Some(sv));
+            for l in 0..m {
+                scatter!(s0 + l, _mm256_mul_pd(c[l], d[l]));
+            }
+        }
+    }
+
+    #[cfg(test)]
+    mod tests {
+        use super::*;
+
+        /// The Newton-refined reciprocal square root is within a few ulp of
+        /// the correctly rounded l0 / sqrt(q) over 16 decades of q.
+        #[test]
+        fn rsqrt_is_within_a_few_ulp() {
+            if !(std::arch::is_x86_feature_detected!("avx512f")
+                && std::arch::is_x86_feature_detected!("avx512vl"))
+            {
+                return;
+            }
+            #[target_feature(enable = "avx512f,avx512vl")]
+            fn refine(q: f64) -> f64 {
+                let qv = _mm256_set1_pd(q);
+                let hq = _mm256_mul_pd(qv, _mm256_set1_pd(0.5));
+                let mut y = _mm256_rsqrt14_pd(qv);
+                for _ in 0..2 {
+                    let yy = _mm256_mul_pd(y, y);
+                    y = _mm256_mul_pd(y, _mm256_fnmadd_pd(hq, yy, _mm256_set1_pd(1.5)));
+                }
+                _mm256_cvtsd_f64(y)
+            }
+            let mut worst: f64 = 0.0;
+            for e in 0..16_000 {
+                let q = 10f64.powf(-8.0 + e as f64 * 1e-3);
+                // SAFETY: the features were detected above.
+                let y = unsafe { refine(q) };
+                let exact = 1.0 / q.sqrt();
+                worst = worst.max(((y - exact) / exact).abs());
+            }
+            assert!(worst < 8.0 * f64::EPSILON, "worst relative error {worst:e}");
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::mesh::{self, Plane};
+    use crate::sim::model::accumulate_forces;
+
+    fn grid_state(n: usize) -> (Springs, Vec<f64>, Vec<bool>) {
+        let m = mesh::grid(1.0, 1.0, n - 1, n - 1, Plane::Xy).expect("grid");
+        let springs = Springs::from_rest(&m.unique_edges(), &m.positions, 0.97);
+        let mut x = m.positions.clone();
+        let mut seed = 12345u64;
+        for v in x.iter_mut() {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
+            *v += 1e-3 * ((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5);
+        }
+        let mut fixed = vec![false; m.n_verts()];
+        for v in m.boundary_vertices() {
+            fixed[v as usize] = true;
+        }
+        (springs, x, fixed)
+    }
+
+    /// The plan's forces equal the serial scatter loop's (to round-off: the
+    /// summation order differs), for every spring law, across block seams.
+    #[test]
+    fn plan_matches_serial_scatter() {
+        let (mut springs, x, fixed) = grid_state(70);
+        for (s, st) in springs.stiffness.iter_mut().enumerate() {
+            *st = 1.0 + 0.1 * (s % 3) as f64;
+        }
+        let plan = ForcePlan::new(&springs, &fixed);
+        assert!(plan.ghosts() > 0, "the 70×70 grid spans two blocks");
+        for model in SpringModel::ALL {
+            let mut a = vec![0.0; x.len()];
+            let mut b = vec![0.0; x.len()];
+            plan.accel(model, 3.0, &springs, &fixed, None, &x, &mut a);
+            accumulate_forces(model, 3.0, &springs, &x, &mut b);
+            let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            for v in 0..fixed.len() {
+                for c in 0..3 {
+                    let want = if fixed[v] { 0.0 } else { b[3 * v + c] };
+                    assert!(
+                        (a[3 * v + c] - want).abs() <= 1e-12 * scale,
+                        "{model:?} vertex {v}: {} vs {want}",
+                        a[3 * v + c]
+                    );
+                }
+            }
+        }
+    }
+
+    /// The exact AVX-512 loop gives the scalar loop's bits, block by block,
+    /// with uniform and per-spring stiffness and with per-vertex masses.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx512_loop_is_bitwise_the_scalar_loop() {
+        if !(std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512vl"))
+        {
+            return;
+        }
+        let (mut springs, x, fixed) = grid_state(70);
+        let im: Vec<f64> = (0..fixed.len()).map(|v| 1.0 + (v % 7) as f64 * 0.1).collect();
+        for uniform in [true, false] {
+            if !uniform {
+                for (s, st) in springs.stiffness.iter_mut().enumerate() {
+                    *st = 1.0 + 0.1 * (s % 3) as f64;
+                }
+            }
+            let plan = ForcePlan::new(&springs, &fixed);
+            for inv_mass in [None, Some(im.as_slice())] {
+                for b in 0..plan.n_blocks {
+                    let len = 3 * BLOCK_VERTS.min(plan.n_verts - b * BLOCK_VERTS);
+                    let (mut a, mut c) = (vec![0.0; len], vec![0.0; len]);
+                    let args = (
+                        SpringModel::Fabric,
+                        3.0,
+                        &springs,
+                        fixed.as_slice(),
+                        inv_mass,
+                        x.as_slice(),
+                    );
+                    plan.block(
+                        Simd::Baseline,
+                        args.0,
+                        args.1,
+                        args.2,
+                        args.3,
+                        args.4,
+                        args.5,
+                        b,
+                        &mut a,
+                    );
+                    plan.block(
+                        Simd::Avx512,
+                        args.0,
+                        args.1,
+                        args.2,
+                        args.3,
+                        args.4,
+                        args.5,
+                        b,
+                        &mut c,
+                    );
+                    assert!(a.iter().any(|v| *v != 0.0));
+                    assert!(
+                        a.iter().zip(&c).all(|(p, q)| p.to_bits() == q.to_bits()),
+                        "block {b}, uniform {uniform}, masses {}",
+                        inv_mass.is_some()
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn same_bits_on_one_and_two_threads() {
+        let (springs, x, fixed) = grid_state(100);
+        let plan = ForcePlan::new(&springs, &fixed);
+        let run = |threads| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("pool");
+            let mut out = vec![0.0; x.len()];
+            pool.install(|| plan.accel(SpringModel::Fabric, 2.0, &springs, &fixed, None, &x, &mut out));
+            out
+        };
+        let (a, b) = (run(1), run(2));
+        assert!(a.iter().zip(&b).all(|(p, q)| p.to_bits() == q.to_bits()));
+    }
+
+    #[test]
+    fn fixed_fixed_springs_are_skipped() {
+        let (springs, _, fixed) = grid_state(10);
+        let plan = ForcePlan::new(&springs, &fixed);
+        let both = springs
+            .ends
+            .iter()
+            .filter(|[i, j]| fixed[*i as usize] && fixed[*j as usize])
+            .count();
+        assert!(both > 0);
+        assert_eq!(plan.evaluations(), springs.len() - both);
+    }
+}

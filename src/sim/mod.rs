@@ -1,0 +1,16 @@
+//! The fabric core: mesh, spring models, force kernel, impulse-method drive,
+//! frequency analysis, time integrators, and the `World` they act on.
+//!
+//! No I/O, no serde, no async; never panics on user data; nothing here
+//! imports from any other folder of the crate.
+
+pub mod analysis;
+pub mod drive;
+pub mod integrate;
+pub mod kernel;
+pub mod mesh;
+pub mod model;
+pub mod vec3;
+mod world;
+
+pub use world::*;
