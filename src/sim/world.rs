@@ -72,6 +72,46 @@ pub struct ParamError {
     pub reason: String,
 }
 
+/// The range a live parameter must lie in. One rule for `apply_params`
+/// (REST) and for the scene file's `material` and `integrator` blocks, each
+/// phrasing its own message with `bound`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ParamRange {
+    /// Finite and > 0.
+    Positive,
+    /// Finite and >= 0.
+    NonNegative,
+}
+
+impl ParamRange {
+    pub fn admits(self, v: f64) -> bool {
+        v.is_finite()
+            && match self {
+                ParamRange::Positive => v > 0.0,
+                ParamRange::NonNegative => v >= 0.0,
+            }
+    }
+
+    /// The bound as messages write it: `> 0` or `>= 0`.
+    pub fn bound(self) -> &'static str {
+        match self {
+            ParamRange::Positive => "> 0",
+            ParamRange::NonNegative => ">= 0",
+        }
+    }
+}
+
+impl Params {
+    /// Range of the spring constant k.
+    pub const K_RANGE: ParamRange = ParamRange::Positive;
+    /// Range of the point mass m.
+    pub const M_RANGE: ParamRange = ParamRange::Positive;
+    /// Range of the damping coefficient κ.
+    pub const KAPPA_RANGE: ParamRange = ParamRange::NonNegative;
+    /// Range of the time step Δt.
+    pub const DT_RANGE: ParamRange = ParamRange::Positive;
+}
+
 /// Fixed data of a built scene: mesh, springs, masses, which vertices move.
 #[derive(Debug, Clone)]
 pub struct Topology {
@@ -492,24 +532,19 @@ impl World {
     pub fn apply_params(&mut self, up: &ParamsUpdate) -> Result<Params, ParamError> {
         let mut p = self.params;
         if let Some(k) = up.k {
-            positive("k", k)?;
+            in_range("k", Params::K_RANGE, k)?;
             p.k = k;
         }
         if let Some(m) = up.m {
-            positive("m", m)?;
+            in_range("m", Params::M_RANGE, m)?;
             p.m = m;
         }
         if let Some(kappa) = up.kappa {
-            if !kappa.is_finite() || kappa < 0.0 {
-                return Err(ParamError {
-                    field: "kappa",
-                    reason: format!("must be finite and >= 0 (got {kappa})"),
-                });
-            }
+            in_range("kappa", Params::KAPPA_RANGE, kappa)?;
             p.kappa = kappa;
         }
         if let Some(dt) = up.dt {
-            positive("dt", dt)?;
+            in_range("dt", Params::DT_RANGE, dt)?;
             p.dt = dt;
         }
         if let Some(s) = up.scheme {
@@ -664,13 +699,13 @@ impl World {
     }
 }
 
-fn positive(field: &'static str, v: f64) -> Result<(), ParamError> {
-    if v.is_finite() && v > 0.0 {
+fn in_range(field: &'static str, range: ParamRange, v: f64) -> Result<(), ParamError> {
+    if range.admits(v) {
         Ok(())
     } else {
         Err(ParamError {
             field,
-            reason: format!("must be finite and > 0 (got {v})"),
+            reason: format!("must be finite and {} (got {v})", range.bound()),
         })
     }
 }
