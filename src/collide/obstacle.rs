@@ -1,0 +1,389 @@
+//! Obstacle shapes (SPEC §7): signed distances with their gradients, cheap
+//! far-away bounds, and the display meshes clients draw.
+
+use crate::sim::vec3::{add, cross, dot, norm, scale, sub};
+
+/// A validated obstacle shape (SI units; normals and axes unit length).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Obstacle {
+    Plane {
+        point: [f64; 3],
+        normal: [f64; 3],
+    },
+    Sphere {
+        center: [f64; 3],
+        radius: f64,
+    },
+    /// `axes[i]` is the box's i-th axis in world coordinates.
+    Box {
+        center: [f64; 3],
+        half_extents: [f64; 3],
+        axes: [[f64; 3]; 3],
+    },
+    EllipticTable {
+        center: [f64; 3],
+        semi_axes: [f64; 2],
+        height: f64,
+        rim_radius: f64,
+    },
+}
+
+/// Contact parameters of one obstacle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Surface {
+    /// Distance kept from the surface, m.
+    pub thickness: f64,
+    /// Coulomb friction coefficient μ.
+    pub friction: f64,
+    /// Normal restitution e in [0, 1].
+    pub restitution: f64,
+}
+
+/// Closest point to (y0, y1) ≥ 0 on the ellipse (x0/e0)² + (x1/e1)² = 1 with
+/// e0 ≥ e1 > 0, by bisection on the Lagrange parameter (Eberly, "Distance
+/// from a point to an ellipse"): robust for every point, inside or out.
+fn ellipse_closest_quadrant(e0: f64, e1: f64, y0: f64, y1: f64) -> [f64; 2] {
+    if y1 > 0.0 {
+        if y0 > 0.0 {
+            let z0 = y0 / e0;
+            let z1 = y1 / e1;
+            let g = z0 * z0 + z1 * z1 - 1.0;
+            if g == 0.0 {
+                return [y0, y1];
+            }
+            let r0 = (e0 / e1) * (e0 / e1);
+            let n0 = r0 * z0;
+            // The root s of (n0/(s + r0))² + (z1/(s + 1))² = 1 lies in [s0, s1].
+            let mut s0 = z1 - 1.0;
+            let mut s1 = if g < 0.0 { 0.0 } else { n0.hypot(z1) - 1.0 };
+            let mut s = s0;
+            for _ in 0..200 {
+                s = 0.5 * (s0 + s1);
+                if s == s0 || s == s1 {
+                    break;
+                }
+                let a = n0 / (s + r0);
+                let b = z1 / (s + 1.0);
+                let gs = a * a + b * b - 1.0;
+                if gs > 0.0 {
+                    s0 = s;
+                } else if gs < 0.0 {
+                    s1 = s;
+                } else {
+                    break;
+                }
+            }
+            [r0 * y0 / (s + r0), y1 / (s + 1.0)]
+        } else {
+            [0.0, e1]
+        }
+    } else {
+        let numer = e0 * y0;
+        let denom = e0 * e0 - e1 * e1;
+        if numer < denom {
+            let xde = numer / denom;
+            [e0 * xde, e1 * (1.0 - xde * xde).max(0.0).sqrt()]
+        } else {
+            [e0, 0.0]
+        }
+    }
+}
+
+/// Closest point on the ellipse x²/a² + y²/b² = 1 to (px, py).
+pub fn ellipse_closest_point(a: f64, b: f64, px: f64, py: f64) -> [f64; 2] {
+    let q = if a >= b {
+        ellipse_closest_quadrant(a, b, px.abs(), py.abs())
+    } else {
+        let q = ellipse_closest_quadrant(b, a, py.abs(), px.abs());
+        [q[1], q[0]]
+    };
+    [q[0].copysign(px), q[1].copysign(py)]
+}
+
+impl Obstacle {
+    /// Signed distance from `p` to the obstacle surface (negative inside) and
+    /// the outward unit normal there (the gradient of the distance).
+    pub fn distance(&self, p: [f64; 3]) -> (f64, [f64; 3]) {
+        match *self {
+            Obstacle::Plane { point, normal } => (dot(sub(p, point), normal), normal),
+            Obstacle::Sphere { center, radius } => {
+                let r = sub(p, center);
+                let l = norm(r);
+                if l == 0.0 {
+                    (-radius, [0.0, 0.0, 1.0])
+                } else {
+                    (l - radius, scale(r, 1.0 / l))
+                }
+            }
+            Obstacle::Box {
+                center,
+                half_extents,
+                axes,
+            } => {
+                let r = sub(p, center);
+                let loc = [dot(r, axes[0]), dot(r, axes[1]), dot(r, axes[2])];
+                let q = [
+                    loc[0].abs() - half_extents[0],
+                    loc[1].abs() - half_extents[1],
+                    loc[2].abs() - half_extents[2],
+                ];
+                let o = [q[0].max(0.0), q[1].max(0.0), q[2].max(0.0)];
+                let lo = norm(o);
+                let n_loc = if lo > 0.0 {
+                    [
+                        o[0] / lo * sign(loc[0]),
+                        o[1] / lo * sign(loc[1]),
+                        o[2] / lo * sign(loc[2]),
+                    ]
+                } else {
+                    // Inside: out through the nearest face.
+                    let k = if q[0] >= q[1] && q[0] >= q[2] {
+                        0
+                    } else if q[1] >= q[2] {
+                        1
+                    } else {
+                        2
+                    };
+                    let mut n = [0.0; 3];
+                    n[k] = sign(loc[k]);
+                    n
+                };
+                let d = if lo > 0.0 { lo } else { q[0].max(q[1]).max(q[2]) };
+                let n = add(
+                    add(scale(axes[0], n_loc[0]), scale(axes[1], n_loc[1])),
+                    scale(axes[2], n_loc[2]),
+                );
+                (d, n)
+            }
+            Obstacle::EllipticTable {
+                center,
+                semi_axes: [a, b],
+                height,
+                rim_radius: rim,
+            } => {
+                // Extrusion of the 2-D ellipse distance d2 over the slab
+                // |z − z_mid| ≤ height/2, with both offset inwards by the rim
+                // radius and the result offset back out (a rounded rim).
+                let (dx, dy) = (p[0] - center[0], p[1] - center[1]);
+                let dz = p[2] - (center[2] - 0.5 * height);
+                let sz = sign(dz);
+                let wy = dz.abs() - 0.5 * height + rim;
+                let rho = ((dx / a).powi(2) + (dy / b).powi(2)).sqrt();
+                // Inside the ellipse the distance to it is at least (1 − ρ) b_min
+                // (support functions of E and ρE): the top face decides alone.
+                let wx_max = -(1.0 - rho) * a.min(b) + rim;
+                if rho < 1.0 && wx_max <= 0.0 && wx_max <= wy {
+                    return (wy - rim, [0.0, 0.0, sz]);
+                }
+                let q = ellipse_closest_point(a, b, dx, dy);
+                let d2_abs = (dx - q[0]).hypot(dy - q[1]);
+                let d2 = if rho < 1.0 { -d2_abs } else { d2_abs };
+                let (gx, gy) = (q[0] / (a * a), q[1] / (b * b));
+                let gl = gx.hypot(gy);
+                let n2 = if gl > 0.0 { [gx / gl, gy / gl] } else { [1.0, 0.0] };
+                let wx = d2 + rim;
+                let (d, n) = if wx > 0.0 && wy > 0.0 {
+                    let l = wx.hypot(wy);
+                    (l, [wx * n2[0] / l, wx * n2[1] / l, wy * sz / l])
+                } else if wx > wy {
+                    (wx, [n2[0], n2[1], 0.0])
+                } else {
+                    (wy, [0.0, 0.0, sz])
+                };
+                (d - rim, n)
+            }
+        }
+    }
+
+    /// True when `p` is certainly farther than `margin` from the obstacle
+    /// (a cheap bound that skips the exact distance).
+    pub(crate) fn far(&self, p: [f64; 3], margin: f64) -> bool {
+        match *self {
+            Obstacle::Plane { .. } | Obstacle::Sphere { .. } => false,
+            Obstacle::Box {
+                center, half_extents, ..
+            } => norm(sub(p, center)) > norm(half_extents) + margin,
+            Obstacle::EllipticTable {
+                center,
+                semi_axes,
+                height,
+                ..
+            } => {
+                (p[0] - center[0]).abs() > semi_axes[0] + margin
+                    || (p[1] - center[1]).abs() > semi_axes[1] + margin
+                    || p[2] > center[2] + margin
+                    || p[2] < center[2] - height - margin
+            }
+        }
+    }
+}
+
+pub(crate) fn sign(v: f64) -> f64 {
+    if v < 0.0 { -1.0 } else { 1.0 }
+}
+
+impl Obstacle {
+    /// Short kind name for clients (`"plane"`, `"sphere"`, `"box"`,
+    /// `"elliptic_table"`).
+    pub fn kind_name(&self) -> &'static str {
+        match self {
+            Obstacle::Plane { .. } => "plane",
+            Obstacle::Sphere { .. } => "sphere",
+            Obstacle::Box { .. } => "box",
+            Obstacle::EllipticTable { .. } => "elliptic_table",
+        }
+    }
+
+    /// The shape's parameters by name, for clients that show them (SI units;
+    /// scalars as one-element lists), e.g. `[("center", [..]), ("radius", [r])]`.
+    pub fn parameters(&self) -> Vec<(&'static str, Vec<f64>)> {
+        match *self {
+            Obstacle::Plane { point, normal } => vec![("point", point.to_vec()), ("normal", normal.to_vec())],
+            Obstacle::Sphere { center, radius } => {
+                vec![("center", center.to_vec()), ("radius", vec![radius])]
+            }
+            Obstacle::Box {
+                center,
+                half_extents,
+                axes,
+            } => vec![
+                ("center", center.to_vec()),
+                ("half_extents", half_extents.to_vec()),
+                ("axes", axes.iter().flatten().copied().collect()),
+            ],
+            Obstacle::EllipticTable {
+                center,
+                semi_axes,
+                height,
+                rim_radius,
+            } => vec![
+                ("center", center.to_vec()),
+                ("semi_axes", semi_axes.to_vec()),
+                ("height", vec![height]),
+                ("rim_radius", vec![rim_radius]),
+            ],
+        }
+    }
+
+    /// A triangle mesh for display (browser, Rerun): positions and triangles,
+    /// counter-clockwise seen from outside. Planes are drawn as a 4 m square
+    /// around their point; the table's rounded rim is drawn sharp.
+    pub fn render_mesh(&self) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
+        let f32x3 = |p: [f64; 3]| [p[0] as f32, p[1] as f32, p[2] as f32];
+        match *self {
+            Obstacle::Plane { point, normal } => {
+                let a = if normal[0].abs() < 0.9 {
+                    [1.0, 0.0, 0.0]
+                } else {
+                    [0.0, 1.0, 0.0]
+                };
+                let u = sub(a, scale(normal, dot(a, normal)));
+                let u = scale(u, 1.0 / norm(u));
+                let v = cross(normal, u);
+                let h = 2.0;
+                let corner = |s: f64, t: f64| f32x3(add(point, add(scale(u, h * s), scale(v, h * t))));
+                (
+                    vec![
+                        corner(-1.0, -1.0),
+                        corner(1.0, -1.0),
+                        corner(1.0, 1.0),
+                        corner(-1.0, 1.0),
+                    ],
+                    vec![[0, 1, 2], [0, 2, 3]],
+                )
+            }
+            Obstacle::Sphere { center, radius } => {
+                let (nu, nv) = (24usize, 12usize);
+                let mut pos = Vec::new();
+                let mut tri = Vec::new();
+                for j in 0..=nv {
+                    let th = std::f64::consts::PI * j as f64 / nv as f64;
+                    for i in 0..nu {
+                        let ph = std::f64::consts::TAU * i as f64 / nu as f64;
+                        pos.push(f32x3([
+                            center[0] + radius * th.sin() * ph.cos(),
+                            center[1] + radius * th.sin() * ph.sin(),
+                            center[2] + radius * th.cos(),
+                        ]));
+                    }
+                }
+                for j in 0..nv {
+                    for i in 0..nu {
+                        let a = (j * nu + i) as u32;
+                        let b = (j * nu + (i + 1) % nu) as u32;
+                        let c = ((j + 1) * nu + (i + 1) % nu) as u32;
+                        let d = ((j + 1) * nu + i) as u32;
+                        tri.push([a, d, c]);
+                        tri.push([a, c, b]);
+                    }
+                }
+                (pos, tri)
+            }
+            Obstacle::Box {
+                center,
+                half_extents,
+                axes,
+            } => {
+                let mut pos = Vec::with_capacity(8);
+                for k in 0..8 {
+                    let s = [
+                        if k & 1 == 0 { -1.0 } else { 1.0 },
+                        if k & 2 == 0 { -1.0 } else { 1.0 },
+                        if k & 4 == 0 { -1.0 } else { 1.0 },
+                    ];
+                    let mut p = center;
+                    for i in 0..3 {
+                        p = add(p, scale(axes[i], s[i] * half_extents[i]));
+                    }
+                    pos.push(f32x3(p));
+                }
+                // Corner k has bit i set when it is on the + side of axis i.
+                let tri = vec![
+                    [0, 2, 3],
+                    [0, 3, 1], // −z
+                    [4, 5, 7],
+                    [4, 7, 6], // +z
+                    [0, 1, 5],
+                    [0, 5, 4], // −y
+                    [2, 6, 7],
+                    [2, 7, 3], // +y
+                    [0, 4, 6],
+                    [0, 6, 2], // −x
+                    [1, 3, 7],
+                    [1, 7, 5], // +x
+                ];
+                (pos, tri)
+            }
+            Obstacle::EllipticTable {
+                center,
+                semi_axes: [a, b],
+                height,
+                ..
+            } => {
+                let seg = 48usize;
+                let mut pos = Vec::with_capacity(2 * seg + 2);
+                let (zt, zb) = (center[2], center[2] - height);
+                for &z in &[zt, zb] {
+                    for i in 0..seg {
+                        let ph = std::f64::consts::TAU * i as f64 / seg as f64;
+                        pos.push(f32x3([center[0] + a * ph.cos(), center[1] + b * ph.sin(), z]));
+                    }
+                }
+                pos.push(f32x3([center[0], center[1], zt]));
+                pos.push(f32x3([center[0], center[1], zb]));
+                let (ct, cb) = ((2 * seg) as u32, (2 * seg + 1) as u32);
+                let mut tri = Vec::with_capacity(4 * seg);
+                for i in 0..seg {
+                    let j = (i + 1) % seg;
+                    let (t0, t1) = (i as u32, j as u32);
+                    let (b0, b1) = ((seg + i) as u32, (seg + j) as u32);
+                    tri.push([ct, t0, t1]);
+                    tri.push([cb, b1, b0]);
+                    tri.push([t0, b0, b1]);
+                    tri.push([t0, b1, t1]);
+                }
+                (pos, tri)
+            }
+        }
+    }
+}

@@ -1,0 +1,344 @@
+//! Cloth self-collision: swept boxes hashed every step, candidate pairs
+//! filtered by distance, continuous check and proximity resolved by a few
+//! Gauss–Seidel sweeps.
+
+use super::SelfCollisionSpec;
+use super::hash::{Aabb, SpatialHash};
+use super::narrow::{
+    ccd_edge_edge, ccd_vertex_triangle, closest_on_triangle, closest_segments, resolve_pair,
+};
+use super::obstacle::sign;
+use crate::sim::World;
+use crate::sim::vec3::{add, at, cross, dot, lerp, norm, scale, sub};
+
+/// Sweeps of continuous check + proximity per step (Gauss–Seidel).
+const SELF_ITERS: usize = 4;
+
+/// Slack (in units of h) of the continuous-check filter; see `prune`.
+const CCD_MARGIN: f64 = 0.25;
+
+/// Another sweep runs only when a sweep corrected some pair by more than
+/// this fraction of the thickness (or caught a crossing).
+const SETTLED: f64 = 1e-3;
+
+/// Self-collision state: topology of the hashed primitives, the previous
+/// positions for the continuous check, and every scratch buffer.
+#[derive(Debug, Clone)]
+pub(crate) struct SelfCollider {
+    h: f64,
+    mu: f64,
+    tris: Vec<[u32; 3]>,
+    edges: Vec<[u32; 2]>,
+    /// Vertices that belong to a triangle.
+    verts: Vec<u32>,
+    /// Positions at the start of the step (end of the previous `apply`).
+    x_prev: Vec<f64>,
+    /// The step `x_prev` belongs to; a mismatch (reset, reload) skips the
+    /// continuous check once.
+    prev_step: Option<u64>,
+    tri_boxes: Vec<Aabb>,
+    edge_boxes: Vec<Aabb>,
+    tri_hash: SpatialHash,
+    edge_hash: SpatialHash,
+    /// Candidate (vertex, triangle) and (edge, edge) pairs of this step.
+    vt: Vec<[u32; 2]>,
+    ee: Vec<[u32; 2]>,
+    /// Whether a pair can have crossed during the step (continuous check).
+    vt_ccd: Vec<bool>,
+    ee_ccd: Vec<bool>,
+    /// |x − x_prev| per vertex.
+    disp: Vec<f64>,
+    /// Broad-phase candidates before pruning (for the benchmark's report).
+    n_broad: (usize, usize),
+}
+
+impl SelfCollider {
+    pub(crate) fn new(spec: &SelfCollisionSpec, world: &World) -> Self {
+        let tris = world.topo.mesh.triangles.clone();
+        let mut edges: Vec<[u32; 2]> = tris
+            .iter()
+            .flat_map(|t| [[t[0], t[1]], [t[1], t[2]], [t[2], t[0]]])
+            .map(|[a, b]| [a.min(b), a.max(b)])
+            .collect();
+        edges.sort_unstable();
+        edges.dedup();
+        let mut verts: Vec<u32> = tris.iter().flatten().copied().collect();
+        verts.sort_unstable();
+        verts.dedup();
+        Self {
+            h: spec.thickness,
+            mu: spec.friction,
+            tri_boxes: vec![Aabb::EMPTY; tris.len()],
+            edge_boxes: vec![Aabb::EMPTY; edges.len()],
+            tris,
+            edges,
+            verts,
+            x_prev: world.state.x.clone(),
+            prev_step: Some(world.state.step),
+            tri_hash: SpatialHash::new(),
+            edge_hash: SpatialHash::new(),
+            vt: Vec::new(),
+            ee: Vec::new(),
+            vt_ccd: Vec::new(),
+            ee_ccd: Vec::new(),
+            disp: Vec::new(),
+            n_broad: (0, 0),
+        }
+    }
+
+    /// Narrow-phase filter: keeps the pairs closer than 2h at the end of the
+    /// step, and marks for the continuous check those that were closer than
+    /// 2δ + h/4 at its start (δ the largest displacement of the pair's
+    /// vertices: point–triangle and segment–segment distances change by at
+    /// most 2δ when every vertex moves by at most δ, so a pair farther apart
+    /// cannot have touched; h/4 covers the corrections made during the
+    /// sweeps).
+    fn prune(&mut self, world: &World, have_prev: bool) {
+        let x = &world.state.x;
+        let xp = &self.x_prev;
+        let h = self.h;
+        self.disp.clear();
+        self.disp
+            .extend((0..world.n_verts()).map(|i| norm(sub(at(x, i), at(xp, i)))));
+        self.n_broad = (self.vt.len(), self.ee.len());
+        let disp = &self.disp;
+        let mut kept = 0;
+        self.vt_ccd.clear();
+        for k in 0..self.vt.len() {
+            let [v, t] = self.vt[k];
+            let tv = self.tris[t as usize];
+            let idx = [v as usize, tv[0] as usize, tv[1] as usize, tv[2] as usize];
+            let d_end = {
+                let p = at(x, idx[0]);
+                norm(sub(
+                    p,
+                    closest_on_triangle(p, at(x, idx[1]), at(x, idx[2]), at(x, idx[3])).1,
+                ))
+            };
+            let ccd = have_prev && {
+                let delta = idx.iter().map(|&i| disp[i]).fold(0.0, f64::max);
+                let p = at(xp, idx[0]);
+                let d0 = norm(sub(
+                    p,
+                    closest_on_triangle(p, at(xp, idx[1]), at(xp, idx[2]), at(xp, idx[3])).1,
+                ));
+                d0 <= 2.0 * delta + CCD_MARGIN * h
+            };
+            if d_end < 2.0 * h || ccd {
+                self.vt[kept] = self.vt[k];
+                self.vt_ccd.push(ccd);
+                kept += 1;
+            }
+        }
+        self.vt.truncate(kept);
+        let mut kept = 0;
+        self.ee_ccd.clear();
+        for k in 0..self.ee.len() {
+            let [e, f] = self.ee[k];
+            let (e, f) = (self.edges[e as usize], self.edges[f as usize]);
+            let idx = [e[0] as usize, e[1] as usize, f[0] as usize, f[1] as usize];
+            let seg_dist = |x: &[f64]| {
+                let (p1, p2, q1, q2) = (at(x, idx[0]), at(x, idx[1]), at(x, idx[2]), at(x, idx[3]));
+                let (s, r) = closest_segments(p1, p2, q1, q2);
+                norm(sub(lerp(p1, p2, s), lerp(q1, q2, r)))
+            };
+            let ccd = have_prev && {
+                let delta = idx.iter().map(|&i| disp[i]).fold(0.0, f64::max);
+                seg_dist(xp) <= 2.0 * delta + CCD_MARGIN * h
+            };
+            if seg_dist(x) < 2.0 * h || ccd {
+                self.ee[kept] = self.ee[k];
+                self.ee_ccd.push(ccd);
+                kept += 1;
+            }
+        }
+        self.ee.truncate(kept);
+    }
+
+    /// Broad phase: swept, inflated boxes → hashes → candidate pairs.
+    fn gather(&mut self, world: &World) {
+        let x = &world.state.x;
+        let xp = &self.x_prev;
+        let h = self.h;
+        let fixed = &world.topo.is_fixed;
+        let mut extent = 0.0;
+        for (k, t) in self.tris.iter().enumerate() {
+            let mut b = Aabb::EMPTY;
+            for &v in t {
+                b.grow(at(x, v as usize));
+                b.grow(at(xp, v as usize));
+            }
+            b.inflate(h);
+            extent += (b.max[0] - b.min[0])
+                .max(b.max[1] - b.min[1])
+                .max(b.max[2] - b.min[2]);
+            self.tri_boxes[k] = b;
+        }
+        // Cells about the size of a primitive's box: each box covers a few
+        // cells and each cell holds a few boxes.
+        let cell = (extent / self.tris.len().max(1) as f64).max(1e-9);
+        self.tri_hash.build(&self.tri_boxes, cell);
+        self.vt.clear();
+        let (tris, vt, tri_hash) = (&self.tris, &mut self.vt, &self.tri_hash);
+        for &v in &self.verts {
+            let mut q = Aabb::EMPTY;
+            q.grow(at(x, v as usize));
+            q.grow(at(xp, v as usize));
+            tri_hash.query(&q, |t| {
+                let tv = tris[t as usize];
+                if tv.contains(&v) || (fixed[v as usize] && tv.iter().all(|&u| fixed[u as usize])) {
+                    return;
+                }
+                vt.push([v, t]);
+            });
+        }
+        for (k, e) in self.edges.iter().enumerate() {
+            let mut b = Aabb::EMPTY;
+            for &v in e {
+                b.grow(at(x, v as usize));
+                b.grow(at(xp, v as usize));
+            }
+            b.inflate(0.5 * h);
+            self.edge_boxes[k] = b;
+        }
+        self.edge_hash.build(&self.edge_boxes, cell);
+        self.ee.clear();
+        let (edges, ee) = (&self.edges, &mut self.ee);
+        self.edge_hash.self_pairs(|k, f| {
+            let (e, g) = (edges[k as usize], edges[f as usize]);
+            if g.contains(&e[0]) || g.contains(&e[1]) || e.iter().chain(&g).all(|&u| fixed[u as usize]) {
+                return;
+            }
+            ee.push([k, f]);
+        });
+    }
+
+    /// Resolves self-contacts; returns (proximity, continuous) resolutions.
+    pub(crate) fn apply(&mut self, world: &mut World) -> (usize, usize) {
+        let have_prev = self.prev_step.is_some_and(|s| s + 1 == world.state.step)
+            && self.x_prev.len() == world.state.x.len();
+        if !have_prev {
+            self.x_prev.clear();
+            self.x_prev.extend_from_slice(&world.state.x);
+        }
+        self.gather(world);
+        self.prune(world, have_prev);
+        let h = self.h;
+        let mu = self.mu;
+        // A crossing is a coplanarity time at which the points touch, within
+        // a small fraction of the thickness.
+        let eps = 1e-3 * h;
+        let (mut n_prox, mut n_ccd) = (0, 0);
+        for _ in 0..SELF_ITERS {
+            let mut hits = 0;
+            if have_prev {
+                for (&[v, t], _) in self.vt.iter().zip(&self.vt_ccd).filter(|(_, c)| **c) {
+                    let v = v as usize;
+                    let tv = self.tris[t as usize];
+                    let (a, b, c) = (tv[0] as usize, tv[1] as usize, tv[2] as usize);
+                    let x = &world.state.x;
+                    let xp = &self.x_prev;
+                    let pair = |i: usize| [at(xp, i), at(x, i)];
+                    if let Some(hit) = ccd_vertex_triangle(pair(v), pair(a), pair(b), pair(c), eps)
+                        && resolve_pair(world, [v, a, b, c], hit.c, hit.n, h, mu).is_some()
+                    {
+                        hits += 1;
+                        n_ccd += 1;
+                    }
+                }
+                for (&[e, f], _) in self.ee.iter().zip(&self.ee_ccd).filter(|(_, c)| **c) {
+                    let (e, f) = (self.edges[e as usize], self.edges[f as usize]);
+                    let idx = [e[0] as usize, e[1] as usize, f[0] as usize, f[1] as usize];
+                    let x = &world.state.x;
+                    let xp = &self.x_prev;
+                    let pair = |i: usize| [at(xp, i), at(x, i)];
+                    if let Some(hit) =
+                        ccd_edge_edge(pair(idx[0]), pair(idx[1]), pair(idx[2]), pair(idx[3]), eps)
+                        && resolve_pair(world, idx, hit.c, hit.n, h, mu).is_some()
+                    {
+                        hits += 1;
+                        n_ccd += 1;
+                    }
+                }
+            }
+            // Proximity at the end of the step; a pair settled at h by an
+            // earlier sweep is left alone.
+            let h_in = h * (1.0 - 1e-9);
+            for &[v, t] in &self.vt {
+                let v = v as usize;
+                let tv = self.tris[t as usize];
+                let (a, b, c) = (tv[0] as usize, tv[1] as usize, tv[2] as usize);
+                let x = &world.state.x;
+                let p = at(x, v);
+                let (w, q) = closest_on_triangle(p, at(x, a), at(x, b), at(x, c));
+                let d = norm(sub(p, q));
+                if d >= h_in {
+                    continue;
+                }
+                let n = if d > 1e-12 * h {
+                    scale(sub(p, q), 1.0 / d)
+                } else {
+                    // On the triangle: back to the side it came from.
+                    let xp = &self.x_prev;
+                    let nt = cross(sub(at(x, b), at(x, a)), sub(at(x, c), at(x, a)));
+                    let q0 = add(
+                        add(scale(at(xp, a), w[0]), scale(at(xp, b), w[1])),
+                        scale(at(xp, c), w[2]),
+                    );
+                    let l = norm(nt);
+                    if l.is_nan() || l <= 0.0 {
+                        continue;
+                    }
+                    scale(nt, sign(dot(sub(at(xp, v), q0), nt)) / l)
+                };
+                if let Some(deficit) = resolve_pair(world, [v, a, b, c], [1.0, -w[0], -w[1], -w[2]], n, h, mu)
+                {
+                    n_prox += 1;
+                    if deficit > SETTLED * h {
+                        hits += 1;
+                    }
+                }
+            }
+            for &[e, f] in &self.ee {
+                let (e, f) = (self.edges[e as usize], self.edges[f as usize]);
+                let idx = [e[0] as usize, e[1] as usize, f[0] as usize, f[1] as usize];
+                let x = &world.state.x;
+                let (p1, p2, q1, q2) = (at(x, idx[0]), at(x, idx[1]), at(x, idx[2]), at(x, idx[3]));
+                let (s, r) = closest_segments(p1, p2, q1, q2);
+                // Endpoint cases are vertex–triangle contacts.
+                if s <= 0.0 || s >= 1.0 || r <= 0.0 || r >= 1.0 {
+                    continue;
+                }
+                let d_vec = sub(lerp(p1, p2, s), lerp(q1, q2, r));
+                let d = norm(d_vec);
+                if d.is_nan() || d >= h_in || d <= 1e-12 * h {
+                    continue;
+                }
+                let c = [1.0 - s, s, -(1.0 - r), -r];
+                if let Some(deficit) = resolve_pair(world, idx, c, scale(d_vec, 1.0 / d), h, mu) {
+                    n_prox += 1;
+                    if deficit > SETTLED * h {
+                        hits += 1;
+                    }
+                }
+            }
+            if hits == 0 {
+                break;
+            }
+        }
+        (n_prox, n_ccd)
+    }
+
+    /// (vertex–triangle, edge–edge) candidates from the hash, and those kept
+    /// by the distance filter.
+    pub(crate) fn candidates(&self) -> ((usize, usize), (usize, usize)) {
+        (self.n_broad, (self.vt.len(), self.ee.len()))
+    }
+
+    /// Remembers the end-of-step positions as the next step's start.
+    pub(crate) fn finish(&mut self, world: &World) {
+        self.x_prev.clear();
+        self.x_prev.extend_from_slice(&world.state.x);
+        self.prev_step = Some(world.state.step);
+    }
+}
