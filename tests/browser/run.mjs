@@ -5,7 +5,8 @@
 //
 // DRAPE_BIN overrides the server binary (default target/debug/drape);
 // CHROMIUM overrides the browser (default /usr/bin/chromium). Writes
-// docs/screenshot.png (the README's picture).
+// docs/screenshot.png (the README's picture). The unit tests of the client's
+// pure modules (wire.test.mjs) run with these.
 
 import { test, before, after } from 'node:test';
 import assert from 'node:assert/strict';
@@ -15,6 +16,10 @@ import { createRequire } from 'node:module';
 import { tmpdir } from 'node:os';
 import path from 'node:path';
 import { fileURLToPath } from 'node:url';
+import { kind1ToCompact } from './compact.mjs';
+import { decodeHeader, decodePositions } from '../../web/js/wire.js';
+import { stepsPerFrame } from '../../web/js/state.js';
+import './wire.test.mjs';
 
 const repo = path.resolve(path.dirname(fileURLToPath(import.meta.url)), '../..');
 // playwright-core is a dev dependency of web/ (web/node_modules).
@@ -22,7 +27,7 @@ const { chromium } = createRequire(path.join(repo, 'web', 'package.json'))('play
 
 const BIN = process.env.DRAPE_BIN || path.join(repo, 'target', 'debug', 'drape');
 const CHROMIUM = process.env.CHROMIUM || '/usr/bin/chromium';
-const BACKGROUND = [0x1b, 0x1e, 0x24]; // scene3.background in web/app.js
+const BACKGROUND = [0x1b, 0x1e, 0x24]; // scene3.background in web/js/view.js
 
 let server = null;
 let base = null;
@@ -31,10 +36,13 @@ let page = null;
 let userDataDir = null;
 const consoleErrors = [];
 
-/** Starts `drape serve`, resolves with its base URL from the stdout line. */
-function startServer(addr) {
+/**
+ * Starts `drape serve` (with `extra` flags), resolves with its base URL from
+ * the stdout line; rejects with the exit code and stderr if it exits first.
+ */
+function startServer(addr, extra = []) {
   return new Promise((resolve, reject) => {
-    const child = spawn(BIN, ['serve', '--addr', addr], { cwd: repo, stdio: ['ignore', 'pipe', 'pipe'] });
+    const child = spawn(BIN, ['serve', '--addr', addr, ...extra], { cwd: repo, stdio: ['ignore', 'pipe', 'pipe'] });
     let out = '';
     let err = '';
     const timer = setTimeout(() => reject(new Error(`no "listening on" line within 120 s; stderr:\n${err}`)), 120_000);
@@ -51,7 +59,7 @@ function startServer(addr) {
     });
     child.on('exit', (code) => {
       clearTimeout(timer);
-      reject(new Error(`drape serve exited with ${code} before listening; stderr:\n${err}`));
+      reject(Object.assign(new Error(`drape serve exited with ${code} before listening; stderr:\n${err}`), { code, stderr: err }));
     });
   });
 }
@@ -71,6 +79,14 @@ async function api(method, p, body) {
     body: body ? JSON.stringify(body) : undefined,
   });
   return { status: r.status, body: await r.json() };
+}
+
+/**
+ * The client asks `GET /api/session` whether it may control; a server
+ * without roles answers 404, which Chromium logs. That one is expected.
+ */
+function sessionProbe404(m) {
+  return /status of 404/.test(m.text()) && new URL(m.location().url || 'about:blank', 'http://x').pathname === '/api/session';
 }
 
 /** Canvas screenshot as base64 PNG. */
@@ -160,7 +176,7 @@ before(async () => {
   });
   page = browser.pages()[0] || (await browser.newPage());
   page.on('console', (m) => {
-    if (m.type() === 'error') consoleErrors.push(m.text());
+    if (m.type() === 'error' && !sessionProbe404(m)) consoleErrors.push(m.text());
   });
   page.on('pageerror', (e) => consoleErrors.push(`pageerror: ${e.message}`));
 });
@@ -245,11 +261,16 @@ test('pause stops the motion, step moves it by one frame', async () => {
   assert.equal(await page.evaluate(() => window.drapeClient.lastStep), stats.body.steps);
   assert.equal((await measure(a, b)).changed, 0);
 
+  // One output frame: as many steps as the scene's output rate gives.
+  const scene = (await api('GET', '/scene')).body;
+  const perFrame = stepsPerFrame(scene.fps, scene.params.dt);
+  assert.ok(perFrame > 1, `the drum takes ${perFrame} steps a frame`);
   await page.locator('#btn-step').click();
-  await page.waitForFunction((s) => window.drapeClient.lastStep > s, stats.body.steps);
+  await page.waitForFunction((s) => window.drapeClient.lastStep >= s, stats.body.steps + perFrame);
   const after = (await api('GET', '/stats')).body;
   assert.equal(after.running, false);
-  assert.ok(after.steps > stats.body.steps);
+  assert.equal(after.steps, stats.body.steps + perFrame);
+  assert.equal(await page.evaluate(() => window.drapeClient.lastStep), after.steps);
 });
 
 test('the W key and the button toggle wireframe', async () => {
@@ -262,6 +283,255 @@ test('the W key and the button toggle wireframe', async () => {
   assert.ok((await measure(solid, wire)).changed > 0.05);
   await page.locator('#btn-wire').click();
   assert.equal(await page.evaluate(() => window.drapeClient.wireframe), false);
+});
+
+// ------------------------------------------------------------ more pages
+// Each of these opens its own page on the same server (same browser
+// profile, so sessionStorage is per page/tab) and closes it again.
+
+/** A new page whose console errors are collected, minus the expected `noise`. */
+async function openPage(noise = () => false) {
+  const p = await browser.newPage();
+  const errors = [];
+  p.on('console', (m) => {
+    if (m.type() === 'error' && !sessionProbe404(m) && !noise(m)) errors.push(m.text());
+  });
+  p.on('pageerror', (e) => errors.push(`pageerror: ${e.message}`));
+  return { p, errors };
+}
+
+const framesOf = (p) => p.evaluate(() => window.drapeClient.framesReceived);
+
+async function waitFramesOn(p, n) {
+  const start = await framesOf(p);
+  await p.waitForFunction((target) => window.drapeClient.framesReceived >= target, start + n, { timeout: 30_000 });
+}
+
+/** The controls a viewer must not be able to use, and whether each is disabled. */
+const controlsDisabled = (p) =>
+  p.evaluate(() => [...document.querySelectorAll('[data-control]')].map((e) => [e.id, e.disabled]));
+
+test('the Step button uses the output rate the server gives for the scene', async () => {
+  // The same server, but GET /api/scene says 12.5 frames per second.
+  await control('play');
+  const { p, errors } = await openPage();
+  await p.route('**/api/scene', async (route) => {
+    if (route.request().method() !== 'GET') return route.continue();
+    const r = await route.fetch();
+    const info = await r.json();
+    await route.fulfill({ response: r, json: { ...info, fps: 12.5 } });
+  });
+  await p.goto(base);
+  await waitFramesOn(p, 2);
+  assert.equal(await p.evaluate(() => window.drapeClient.fps), 12.5);
+  await control('pause');
+  const s0 = (await api('GET', '/stats')).body;
+  const dt = (await api('GET', '/params')).body.dt;
+  await p.locator('#btn-step').click();
+  const expected = stepsPerFrame(12.5, dt);
+  await p.waitForFunction((s) => window.drapeClient.lastStep >= s, s0.steps + expected);
+  assert.equal((await api('GET', '/stats')).body.steps, s0.steps + expected);
+  await control('play');
+  await p.close();
+  assert.deepEqual(errors, []);
+});
+
+test('a token in the page URL is kept, hidden from the address bar and sent', async () => {
+  const { p, errors } = await openPage();
+  const sockets = [];
+  p.on('websocket', (ws) => sockets.push(ws.url()));
+  const auth = [];
+  p.on('request', (r) => {
+    if (r.url().includes('/api/')) auth.push([r.method(), new URL(r.url()).pathname, r.headers().authorization]);
+  });
+  await p.goto(`${base}/?frame=compact&token=s3cret`);
+  await waitFramesOn(p, 3);
+  // Stripped from the address bar, other parameters kept; stored per tab.
+  assert.equal(new URL(p.url()).search, '?frame=compact');
+  assert.equal(await p.evaluate(() => sessionStorage.getItem('drape.token')), 's3cret');
+  assert.equal(await p.evaluate(() => window.drapeClient.hasToken), true);
+  // The WebSocket asks for compact frames and carries the token.
+  const ws = new URL(sockets[0]);
+  assert.equal(ws.pathname, '/ws');
+  assert.equal(ws.searchParams.get('frame'), 'compact');
+  assert.equal(ws.searchParams.get('token'), 's3cret');
+  // Whichever kind the server sends, the cloth is drawn.
+  assert.ok([1, 2].includes(await p.evaluate(() => window.drapeClient.frameKind)));
+  // A mutating call from the panel carries the bearer token.
+  const k = p.locator('#num-k');
+  await k.fill('1000');
+  await k.dispatchEvent('change');
+  await p.waitForFunction(() => window.drapeClient.params && window.drapeClient.params.k === 1000);
+  const patch = auth.find(([m, path]) => m === 'PATCH' && path === '/api/params');
+  assert.ok(patch, JSON.stringify(auth));
+  assert.equal(patch[2], 'Bearer s3cret');
+  assert.ok(auth.every(([, , a]) => a === 'Bearer s3cret'), 'every API call carries it');
+  // A reload keeps the token (sessionStorage) without it in the URL.
+  await p.reload();
+  await waitFramesOn(p, 1);
+  assert.equal(await p.evaluate(() => window.drapeClient.hasToken), true);
+  assert.equal(new URL(sockets.at(-1)).searchParams.get('token'), 's3cret');
+  await p.close();
+  assert.deepEqual(errors, []);
+});
+
+test('a refused control call turns the panel read-only with a "view only" badge', async () => {
+  // Today's loopback server lets everyone control: stub the refusal of a
+  // server that wants a token.
+  const refused = (m) => /status of 401/.test(m.text());
+  const { p, errors } = await openPage(refused);
+  const body = JSON.stringify({ error: 'control needs a token: Authorization: Bearer TOKEN' });
+  await p.route('**/api/control', (route) => route.fulfill({ status: 401, contentType: 'application/json', body }));
+  await p.goto(base);
+  await waitFramesOn(p, 2);
+  assert.equal(await p.locator('#access-badge').isHidden(), true, 'a controller sees no badge');
+  assert.ok((await controlsDisabled(p)).every(([, d]) => !d));
+  await p.locator('#btn-play').click();
+  await p.locator('#access-badge').waitFor({ state: 'visible' });
+  assert.equal(await p.locator('#access-badge').textContent(), 'view only');
+  assert.equal(await p.evaluate(() => window.drapeClient.viewOnly), true);
+  const disabled = await controlsDisabled(p);
+  assert.ok(disabled.length >= 10, JSON.stringify(disabled));
+  assert.ok(disabled.every(([, d]) => d), JSON.stringify(disabled));
+  assert.equal(await p.locator('#error').textContent(), JSON.parse(body).error);
+  // Viewing goes on: frames still arrive, the wireframe toggle still works.
+  await control('play');
+  await waitFramesOn(p, 3);
+  await p.locator('#btn-wire').click();
+  assert.equal(await p.evaluate(() => window.drapeClient.wireframe), true);
+  await p.close();
+  assert.deepEqual(errors, []);
+});
+
+test('a server that says "viewer" gets a read-only panel from the start', async () => {
+  const { p, errors } = await openPage();
+  await p.route('**/api/session', (route) => route.fulfill({ json: { role: 'viewer' } }));
+  await p.goto(base);
+  await waitFramesOn(p, 2);
+  await p.locator('#access-badge').waitFor({ state: 'visible' });
+  assert.ok((await controlsDisabled(p)).every(([, d]) => d));
+  // The space key (play/pause) does nothing either: the server stays running.
+  await p.locator('#scene-canvas').click();
+  await p.keyboard.press(' ');
+  assert.equal((await api('GET', '/stats')).body.running, true);
+  await p.close();
+  assert.deepEqual(errors, []);
+});
+
+test('compact frames from the server stream are decoded and drawn within the bound', async () => {
+  // Between page and server, every kind-1 frame is re-encoded as kind 2
+  // (a server that sends kind 2 itself passes through unchanged).
+  const { p, errors } = await openPage();
+  let lastOriginal = null;
+  let lastSent = null;
+  await p.routeWebSocket(/\/ws(\?|$)/, (ws) => {
+    const srv = ws.connectToServer();
+    srv.onMessage((m) => {
+      if (typeof m === 'string') return ws.send(m);
+      const buf = m.buffer.slice(m.byteOffset, m.byteOffset + m.byteLength);
+      const out = kind1ToCompact(buf);
+      lastOriginal = buf;
+      lastSent = out;
+      ws.send(Buffer.from(out));
+    });
+    ws.onMessage((m) => srv.send(m));
+  });
+  await p.goto(`${base}/?frame=compact`);
+  await waitFramesOn(p, 5);
+  assert.equal(await p.evaluate(() => window.drapeClient.frameKind), 2);
+  // Hold still, then compare what the page draws with what the server sent.
+  await control('pause');
+  const steps = (await api('GET', '/stats')).body.steps;
+  await p.waitForFunction((s) => window.drapeClient.lastStep === s, steps);
+  const drawn = await p.evaluate(() => Array.from(window.drapeScene.getObjectByName('cloth').geometry.attributes.position.array));
+  const h = decodeHeader(lastSent);
+  assert.equal(h.kind, 2);
+  assert.equal(h.step, steps);
+  const expected = decodePositions(lastSent, h, new Float32Array(3 * h.nVerts));
+  assert.deepEqual(drawn, Array.from(expected), 'the page decodes exactly as the reference decoder');
+  const h1 = decodeHeader(lastOriginal);
+  if (h1.kind === 1) {
+    const exact = decodePositions(lastOriginal, h1, new Float32Array(3 * h1.nVerts));
+    const lo = [0, 1, 2].map((a) => Math.min(...exact.filter((_, i) => i % 3 === a)));
+    const hi = [0, 1, 2].map((a) => Math.max(...exact.filter((_, i) => i % 3 === a)));
+    const diag = Math.hypot(...hi.map((v, a) => v - lo[a]));
+    const worst = Math.max(...drawn.map((v, i) => Math.abs(v - exact[i])));
+    assert.ok(worst <= 1e-4 * diag, `error ${worst} against a diagonal of ${diag}`);
+  }
+  await control('play');
+  await p.close();
+  assert.deepEqual(errors, []);
+});
+
+test('the real-time badge shows the scheme and ωΔt, and the step policy when the stats carry one', async () => {
+  // Today's server: the scheme and ωΔt of the params.
+  await page.waitForFunction(() => document.getElementById('st-choice').textContent !== '');
+  const params = (await api('GET', '/params')).body;
+  assert.equal(await page.locator('#st-choice').textContent(), `${params.scheme} · ωΔt ${params.omega_dt.toFixed(3)}`);
+  // A server with a step policy (issue 15): its choice and reason are shown.
+  const { p, errors } = await openPage();
+  const policy = { scheme: 'verlet', omega_dt: 0.5, reason: 'fastest within an energy error of 1e-3' };
+  await p.routeWebSocket(/\/ws(\?|$)/, (ws) => {
+    const srv = ws.connectToServer();
+    srv.onMessage((m) => {
+      if (typeof m !== 'string') return ws.send(m);
+      const msg = JSON.parse(m);
+      ws.send(msg.type === 'stats' ? JSON.stringify({ ...msg, step_policy: policy }) : m);
+    });
+    ws.onMessage((m) => srv.send(m));
+  });
+  await p.goto(base);
+  await p.waitForFunction(() => document.getElementById('st-choice').textContent.startsWith('verlet'));
+  assert.equal(await p.locator('#st-choice').textContent(), 'verlet · ωΔt 0.500');
+  assert.equal(await p.locator('#st-policy').textContent(), `step choice: ${policy.reason}`);
+  assert.equal(await p.locator('#st-policy').isVisible(), true);
+  await p.close();
+  assert.deepEqual(errors, []);
+  assert.equal(await page.locator('#st-policy').isHidden(), true, 'no policy, no reason line');
+});
+
+test('a server with a control token refuses a viewer, accepts the token', async (t) => {
+  // Runs once `drape serve` has `--token` and enforces it on loopback too;
+  // until then it says why it skipped.
+  let s;
+  try {
+    s = await startServer('127.0.0.1:0', ['--token', 'tok-123']);
+  } catch (e) {
+    t.skip(`drape serve does not take --token yet (exit ${e.code})`);
+    return;
+  }
+  const url = s.url;
+  try {
+    const direct = await fetch(`${url}/api/control`, {
+      method: 'POST',
+      headers: { 'content-type': 'application/json' },
+      body: JSON.stringify({ action: 'pause' }),
+    });
+    if (direct.status !== 401 && direct.status !== 403) {
+      t.skip(`--token on loopback does not refuse a call without it (status ${direct.status})`);
+      return;
+    }
+    // Without the token: view only after the first refused click.
+    const viewer = await openPage((m) => /status of 40[13]/.test(m.text()));
+    await viewer.p.goto(url);
+    await waitFramesOn(viewer.p, 2);
+    await viewer.p.locator('#btn-pause').click();
+    await viewer.p.locator('#access-badge').waitFor({ state: 'visible' });
+    assert.ok((await controlsDisabled(viewer.p)).every(([, d]) => d));
+    await viewer.p.close();
+    assert.deepEqual(viewer.errors, []);
+    // With it: controls work and no badge.
+    const owner = await openPage();
+    await owner.p.goto(`${url}/?token=tok-123`);
+    await waitFramesOn(owner.p, 2);
+    await owner.p.locator('#btn-pause').click();
+    await owner.p.waitForFunction(() => window.drapeClient.stats && window.drapeClient.stats.running === false);
+    assert.equal(await owner.p.locator('#access-badge').isHidden(), true);
+    await owner.p.close();
+    assert.deepEqual(owner.errors, []);
+  } finally {
+    await stopServer(s.child);
+  }
 });
 
 test('screenshot for the README', async () => {

@@ -1,0 +1,165 @@
+// Unit tests of the web client's pure modules under node (no browser):
+// the frame decoder (kind 1 and the compact kind 2), the token and
+// WebSocket URL handling, the Step button's step count and the real-time
+// badge's text. `node --test tests/browser/wire.test.mjs` runs them alone;
+// run.mjs imports this file so the browser test run includes them.
+
+import { test } from 'node:test';
+import assert from 'node:assert/strict';
+import { encodeCompact, encodePositions, kind1ToCompact } from './compact.mjs';
+import { decodeHeader, decodePositions, compactBounds, HEADER_COMPACT, Q_MAX } from '../../web/js/wire.js';
+import { mayControl, splitToken, wsUrl } from '../../web/js/access.js';
+import { stepsPerFrame, MAX_MANUAL_STEPS } from '../../web/js/state.js';
+import { choiceText, realTimeText, stepChoice } from '../../web/js/stats.js';
+
+/** A seeded generator (xorshift32), so a failure can be replayed. */
+function rng(seed) {
+  let s = seed >>> 0 || 1;
+  return () => {
+    s ^= s << 13;
+    s >>>= 0;
+    s ^= s >>> 17;
+    s ^= s << 5;
+    s >>>= 0;
+    return s / 2 ** 32;
+  };
+}
+
+const decode = (buf) => {
+  const h = decodeHeader(buf);
+  assert.ok(h, 'frame rejected');
+  return { h, pos: decodePositions(buf, h, new Float32Array(3 * h.nVerts)) };
+};
+
+test('wire: a kind-1 frame decodes to its header and exact f32 positions', () => {
+  const pos = Float32Array.from([0, 1, 2, -3.5, 1e-7, 12345.678, 0.1, 0.2, 0.3]);
+  const meta = { sceneGen: 7, step: 2n ** 40n + 3n, simTime: 1.25 };
+  const { h, pos: out } = decode(encodePositions(meta, pos));
+  assert.deepEqual(h, { kind: 1, sceneGen: 7, step: 2 ** 40 + 3, simTime: 1.25, nVerts: 3 });
+  assert.deepEqual(Array.from(out), Array.from(pos));
+});
+
+test('wire: a hand-built compact frame decodes byte for byte', () => {
+  // Two vertices, box [-1, 1] × [0, 4] × [2, 2] (z flat), written by hand.
+  const buf = new ArrayBuffer(HEADER_COMPACT + 12);
+  const dv = new DataView(buf);
+  dv.setUint32(0, 2, true); // kind
+  dv.setUint32(4, 3, true); // scene_gen
+  dv.setBigUint64(8, 600n, true); // step
+  dv.setFloat64(16, 0.5, true); // sim_time
+  dv.setUint32(24, 2, true); // n_verts
+  [-1, 0, 2].forEach((v, a) => dv.setFloat32(28 + 4 * a, v, true)); // bbox min
+  [1, 4, 2].forEach((v, a) => dv.setFloat32(40 + 4 * a, v, true)); // bbox max
+  // vertex 0 at the box's min corner, vertex 1 at q = (65535, 16384, 9).
+  [0, 0, 0, 65535, 16384, 9].forEach((q, i) => dv.setUint16(52 + 2 * i, q, true));
+  const { h, pos } = decode(buf);
+  assert.deepEqual(h, { kind: 2, sceneGen: 3, step: 600, simTime: 0.5, nVerts: 2 });
+  assert.deepEqual(compactBounds(buf), { min: [-1, 0, 2], max: [1, 4, 2] });
+  assert.deepEqual(Array.from(pos.subarray(0, 3)), [-1, 0, 2]);
+  assert.equal(pos[3], 1);
+  assert.equal(pos[4], Math.fround((16384 / 65535) * 4));
+  assert.equal(pos[5], 2, 'a flat axis decodes to its min whatever q says');
+});
+
+test('wire: compact frames round-trip within half a quantum per axis, ≤ 1e-4 of the diagonal', () => {
+  const rand = rng(17);
+  for (const [n, scale, offset] of [
+    [1, 1, 0],
+    [561, 1, 0], // the drum's vertex count
+    [16384, 0.01, 100], // 128 × 128, small box far from the origin
+    [2000, 50, -20],
+  ]) {
+    const pos = new Float32Array(3 * n);
+    for (let i = 0; i < 3 * n; i++) pos[i] = offset + scale * (rand() - 0.5) * (1 + (i % 3));
+    const buf = encodeCompact({ sceneGen: 1, step: 10, simTime: 0.1 }, pos);
+    assert.equal(buf.byteLength, 52 + 6 * n);
+    const { pos: out } = decode(buf);
+    const { min, max } = compactBounds(buf);
+    const span = [0, 1, 2].map((a) => max[a] - min[a]);
+    const diag = Math.hypot(...span);
+    let worstRel = 0;
+    for (let i = 0; i < 3 * n; i++) {
+      const a = i % 3;
+      const err = Math.abs(out[i] - pos[i]);
+      // Half a quantum, plus the f32 rounding of the decoded value.
+      const bound = span[a] / (2 * Q_MAX) + 2 * 2 ** -24 * Math.max(Math.abs(pos[i]), Math.abs(min[a]), Math.abs(max[a]));
+      assert.ok(err <= bound, `n=${n} i=${i}: error ${err} > bound ${bound}`);
+      if (diag > 0) worstRel = Math.max(worstRel, err / diag);
+    }
+    assert.ok(worstRel <= 1e-4, `n=${n}: error ${worstRel} of the diagonal`);
+  }
+});
+
+test('wire: kind-1 frames re-encoded as kind 2 keep their header', () => {
+  const pos = Float32Array.from([0.5, -0.25, 0.125, 1, 1, 1]);
+  const k1 = encodePositions({ sceneGen: 9, step: 42, simTime: 0.7 }, pos);
+  const { h } = decode(kind1ToCompact(k1));
+  assert.deepEqual(h, { kind: 2, sceneGen: 9, step: 42, simTime: 0.7, nVerts: 2 });
+});
+
+test('wire: broken frames are refused, not half-read', () => {
+  const good = encodeCompact({ sceneGen: 1, step: 1, simTime: 0 }, new Float32Array(9));
+  assert.equal(decodeHeader(new ArrayBuffer(10)), null, 'shorter than a header');
+  assert.equal(decodeHeader(good.slice(0, good.byteLength - 2)), null, 'truncated compact frame');
+  const k1 = encodePositions({ sceneGen: 1, step: 1, simTime: 0 }, new Float32Array(9));
+  assert.equal(decodeHeader(k1.slice(0, k1.byteLength - 4)), null, 'truncated kind-1 frame');
+  const unknown = k1.slice(0);
+  new DataView(unknown).setUint32(0, 3, true);
+  assert.equal(decodeHeader(unknown), null, 'unknown kind');
+  const h = decodeHeader(k1);
+  assert.throws(() => decodePositions(k1, h, new Float32Array(3)), RangeError);
+  assert.equal(decodeHeader('not a buffer'), null);
+});
+
+test('access: the token is taken from the page URL, the rest of the URL kept', () => {
+  assert.deepEqual(splitToken('http://h:8080/?token=abc&frame=compact#x'), {
+    token: 'abc',
+    href: 'http://h:8080/?frame=compact#x',
+  });
+  assert.deepEqual(splitToken('http://h:8080/'), { token: null, href: 'http://h:8080/' });
+  assert.deepEqual(splitToken('http://h/?token='), { token: null, href: 'http://h/' });
+});
+
+test('access: the WebSocket URL carries the frame kind and the token', () => {
+  assert.equal(wsUrl('http://h:8080/', null), 'ws://h:8080/ws');
+  assert.equal(wsUrl('https://h/?frame=compact', 't/1+'), 'wss://h/ws?frame=compact&token=t%2F1%2B');
+  assert.equal(wsUrl('http://h/?frame=f32', 'x'), 'ws://h/ws?token=x', 'only compact is asked for');
+});
+
+test('access: what a session answer says about control', () => {
+  assert.equal(mayControl({ can_control: false, role: 'controller' }), false, 'can_control wins');
+  assert.equal(mayControl({ can_control: true }), true);
+  assert.equal(mayControl({ role: 'viewer' }), false);
+  assert.equal(mayControl({ role: 'controller' }), true);
+  assert.equal(mayControl({ role: 'admin' }), null);
+  assert.equal(mayControl(null), null);
+});
+
+test('step button: one output frame of steps at the scene rate', () => {
+  // Session::steps_per_frame: round(1 / (fps·dt)), at least 1.
+  assert.equal(stepsPerFrame(60, 1e-4), 167);
+  assert.equal(stepsPerFrame(30, 1e-4), 333);
+  assert.equal(stepsPerFrame(60, 0.1), 1);
+  assert.equal(stepsPerFrame(1, 1e-9), MAX_MANUAL_STEPS);
+  assert.equal(stepsPerFrame(null, 1e-4), 1);
+  assert.equal(stepsPerFrame(60, undefined), 1);
+  assert.equal(stepsPerFrame(0, 1e-4), 1);
+});
+
+test('real-time badge: scheme, ωΔt and the reason when the server gives them', () => {
+  const s = { running: true, keeping_real_time: true, real_time_factor: 1.234, pacing: 'realtime', omega_dt: 0.1 };
+  const params = { scheme: 'rk4', omega_dt: 0.1 };
+  assert.equal(realTimeText(s), 'yes (×1.23)');
+  assert.equal(choiceText(s, params), 'rk4 · ωΔt 0.100');
+  assert.deepEqual(stepChoice(s, params), { scheme: 'rk4', omegaDt: 0.1, reason: null });
+  const chosen = { ...s, step_policy: { scheme: 'verlet', omega_dt: 0.5, reason: 'energy error 1e-3 at 0.5' } };
+  assert.equal(choiceText(chosen, params), 'verlet · ωΔt 0.500');
+  assert.equal(stepChoice(chosen, params).reason, 'energy error 1e-3 at 0.5');
+  assert.equal(stepChoice({ ...s, step_policy: 'scene file' }, params).reason, 'scene file');
+  assert.equal(choiceText({ ...s, scheme: 'heun' }, null), 'heun · ωΔt 0.100', 'a scheme field in the stats');
+  // Paused, no params yet, no policy: just what is known.
+  assert.equal(realTimeText({ running: false }), '–');
+  assert.equal(choiceText({ running: false }, null), '');
+  assert.equal(realTimeText({ running: true, keeping_real_time: false, real_time_factor: 0.5, pacing: 'fast' }), 'no (×0.50, fast)');
+  assert.equal(realTimeText({ running: true, keeping_real_time: true, real_time_factor: null }), 'yes');
+});

@@ -1,0 +1,84 @@
+// The stats table (sim time, steps/s, frames/s received, ω_max·Δt, the real
+// time badge with the scheme and ωΔt stepped with, stability) from `{"type":"stats"}` messages and the answers of
+// `POST /api/control`, plus the energy plot fed from the same messages.
+
+import { plotEnergy } from './plot.js';
+import { $, client, finite } from './state.js';
+
+let framesThisSecond = 0;
+
+/** Counts one drawn frame for the "frames/s received" row. */
+export function countFrame() {
+  framesThisSecond++;
+}
+
+/**
+ * Which scheme and ωΔt the server steps with, and why, from a stats message
+ * and the last known params. Servers that choose the step by a policy
+ * (issue 15) say so in `step_policy`: `{"scheme", "omega_dt", "reason"}` (or
+ * just a reason string); older servers send neither, and the scheme then
+ * comes from the params. Pure.
+ * @returns {{scheme: string|null, omegaDt: number|null, reason: string|null}}
+ */
+export function stepChoice(s, params) {
+  const policy = s && s.step_policy;
+  const fromPolicy = policy && typeof policy === 'object' ? policy : {};
+  const pick = (...vs) => vs.find((v) => v !== undefined && v !== null);
+  const scheme = pick(fromPolicy.scheme, s && s.scheme, params && params.scheme);
+  const omegaDt = pick(fromPolicy.omega_dt, s && s.omega_dt, params && params.omega_dt);
+  const reason = typeof policy === 'string' ? policy : pick(fromPolicy.reason);
+  return {
+    scheme: typeof scheme === 'string' ? scheme : null,
+    omegaDt: finite(omegaDt) ? omegaDt : null,
+    reason: typeof reason === 'string' && reason ? reason : null,
+  };
+}
+
+/** The real-time part of the "real time" row: "yes (×1.02)", "–" when paused. */
+export function realTimeText(s) {
+  if (!s.running) return '–';
+  if (!finite(s.real_time_factor)) return s.keeping_real_time ? 'yes' : 'no';
+  return `${s.keeping_real_time ? 'yes' : 'no'} (×${s.real_time_factor.toFixed(2)}${s.pacing === 'fast' ? ', fast' : ''})`;
+}
+
+/** The step part of the "real time" row: "rk4 · ωΔt 0.100" ("" when unknown). */
+export function choiceText(s, params) {
+  const c = stepChoice(s, params);
+  if (!c.scheme) return '';
+  return c.omegaDt !== null ? `${c.scheme} · ωΔt ${c.omegaDt.toFixed(3)}` : c.scheme;
+}
+
+export function showStats(s) {
+  client.stats = s;
+  $('st-time').textContent = `${s.time.toFixed(3)} s`;
+  $('st-sps').textContent = s.running ? Math.round(s.steps_per_second).toLocaleString('en') : 'paused';
+  const limit = finite(s.dt_limit) ? s.omega_max * s.dt_limit : NaN;
+  $('st-wdt').textContent = `${s.omega_dt.toFixed(4)}${Number.isFinite(limit) ? ` / ${limit.toFixed(3)}` : ''}`;
+  $('st-rt').textContent = realTimeText(s);
+  $('st-choice').textContent = choiceText(s, client.params);
+  const { reason } = stepChoice(s, client.params);
+  $('st-rt').closest('td').title = reason ? `step choice: ${reason}` : '';
+  $('st-policy').textContent = reason ? `step choice: ${reason}` : '';
+  $('st-policy').hidden = !reason;
+  const badge = $('st-stable');
+  if (!s.stable) {
+    badge.textContent = 'blew up';
+    badge.className = 'badge bad';
+    badge.title = s.trip || '';
+  } else if (s.pacing === 'realtime' && s.running && !s.keeping_real_time) {
+    badge.textContent = 'stable, behind real time';
+    badge.className = 'badge warn';
+  } else {
+    badge.textContent = 'stable';
+    badge.className = 'badge good';
+  }
+  plotEnergy(s);
+}
+
+/** Starts the once-a-second "frames/s received" counter. */
+export function initStats() {
+  setInterval(() => {
+    $('st-fps').textContent = String(framesThisSecond);
+    framesThisSecond = 0;
+  }, 1000);
+}
