@@ -357,11 +357,14 @@ test('a token in the page URL is kept, hidden from the address bar and sent', as
   assert.equal(ws.searchParams.get('token'), 's3cret');
   // Whichever kind the server sends, the cloth is drawn.
   assert.ok([1, 2].includes(await p.evaluate(() => window.drapeClient.frameKind)));
-  // A mutating call from the panel carries the bearer token.
+  // A mutating call from the panel carries the bearer token (it sets k to
+  // what it is, so the other pages' panels stay true).
+  const kNow = (await api('GET', '/params')).body.k;
   const k = p.locator('#num-k');
-  await k.fill('1000');
+  await k.fill(String(kNow));
+  const answered = p.waitForResponse((r) => r.request().method() === 'PATCH' && r.url().endsWith('/api/params'));
   await k.dispatchEvent('change');
-  await p.waitForFunction(() => window.drapeClient.params && window.drapeClient.params.k === 1000);
+  assert.equal((await answered).status(), 200);
   const patch = auth.find(([m, path]) => m === 'PATCH' && path === '/api/params');
   assert.ok(patch, JSON.stringify(auth));
   assert.equal(patch[2], 'Bearer s3cret');
@@ -418,11 +421,30 @@ test('a server that says "viewer" gets a read-only panel from the start', async 
   assert.deepEqual(errors, []);
 });
 
+/** Cloth positions a page draws now. */
+const drawnPositions = (p) =>
+  p.evaluate(() => Array.from(window.drapeScene.getObjectByName('cloth').geometry.attributes.position.array));
+
+/**
+ * Asserts that `drawn` is within 1e-4 of the box diagonal of the f32
+ * positions the main page (kind-1 stream) draws at step `steps`.
+ */
+async function assertWithinBound(drawn, steps) {
+  await page.waitForFunction((s) => window.drapeClient.lastStep === s, steps);
+  assert.equal(await page.evaluate(() => window.drapeClient.frameKind), 1);
+  const exact = await drawnPositions(page);
+  assert.equal(drawn.length, exact.length);
+  const lo = [0, 1, 2].map((a) => Math.min(...exact.filter((_, i) => i % 3 === a)));
+  const hi = [0, 1, 2].map((a) => Math.max(...exact.filter((_, i) => i % 3 === a)));
+  const diag = Math.hypot(...hi.map((v, a) => v - lo[a]));
+  const worst = Math.max(...drawn.map((v, i) => Math.abs(v - exact[i])));
+  assert.ok(diag > 0 && worst <= 1e-4 * diag, `error ${worst} against a diagonal of ${diag}`);
+}
+
 test('compact frames from the server stream are decoded and drawn within the bound', async () => {
   // Between page and server, every kind-1 frame is re-encoded as kind 2
   // (a server that sends kind 2 itself passes through unchanged).
   const { p, errors } = await openPage();
-  let lastOriginal = null;
   let lastSent = null;
   await p.routeWebSocket(/\/ws(\?|$)/, (ws) => {
     const srv = ws.connectToServer();
@@ -430,7 +452,6 @@ test('compact frames from the server stream are decoded and drawn within the bou
       if (typeof m === 'string') return ws.send(m);
       const buf = m.buffer.slice(m.byteOffset, m.byteOffset + m.byteLength);
       const out = kind1ToCompact(buf);
-      lastOriginal = buf;
       lastSent = out;
       ws.send(Buffer.from(out));
     });
@@ -443,21 +464,33 @@ test('compact frames from the server stream are decoded and drawn within the bou
   await control('pause');
   const steps = (await api('GET', '/stats')).body.steps;
   await p.waitForFunction((s) => window.drapeClient.lastStep === s, steps);
-  const drawn = await p.evaluate(() => Array.from(window.drapeScene.getObjectByName('cloth').geometry.attributes.position.array));
+  const drawn = await drawnPositions(p);
   const h = decodeHeader(lastSent);
   assert.equal(h.kind, 2);
   assert.equal(h.step, steps);
   const expected = decodePositions(lastSent, h, new Float32Array(3 * h.nVerts));
   assert.deepEqual(drawn, Array.from(expected), 'the page decodes exactly as the reference decoder');
-  const h1 = decodeHeader(lastOriginal);
-  if (h1.kind === 1) {
-    const exact = decodePositions(lastOriginal, h1, new Float32Array(3 * h1.nVerts));
-    const lo = [0, 1, 2].map((a) => Math.min(...exact.filter((_, i) => i % 3 === a)));
-    const hi = [0, 1, 2].map((a) => Math.max(...exact.filter((_, i) => i % 3 === a)));
-    const diag = Math.hypot(...hi.map((v, a) => v - lo[a]));
-    const worst = Math.max(...drawn.map((v, i) => Math.abs(v - exact[i])));
-    assert.ok(worst <= 1e-4 * diag, `error ${worst} against a diagonal of ${diag}`);
+  // Against the f32 stream the main page draws (kind 1) at the same step.
+  await assertWithinBound(drawn, steps);
+  await control('play');
+  await p.close();
+  assert.deepEqual(errors, []);
+});
+
+test("the server's own compact stream, once it has one, is drawn within the bound", async (t) => {
+  const { p, errors } = await openPage();
+  await p.goto(`${base}/?frame=compact`);
+  await waitFramesOn(p, 3);
+  const kind = await p.evaluate(() => window.drapeClient.frameKind);
+  if (kind !== 2) {
+    await p.close();
+    t.skip(`the server answers /ws?frame=compact with kind ${kind} frames`);
+    return;
   }
+  await control('pause');
+  const steps = (await api('GET', '/stats')).body.steps;
+  await p.waitForFunction((s) => window.drapeClient.lastStep === s, steps);
+  await assertWithinBound(await drawnPositions(p), steps);
   await control('play');
   await p.close();
   assert.deepEqual(errors, []);

@@ -65,7 +65,7 @@ test('wire: compact frames round-trip within half a quantum per axis, ≤ 1e-4 o
   const rand = rng(17);
   for (const [n, scale, offset] of [
     [1, 1, 0],
-    [561, 1, 0], // the drum's vertex count
+    [1801, 1, 0], // the drum's vertex count
     [16384, 0.01, 100], // 128 × 128, small box far from the origin
     [2000, 50, -20],
   ]) {

@@ -62,8 +62,8 @@ const listeners = [];
 /** The token, read once from the page URL (then stripped) or sessionStorage. */
 export function captureToken(win = window) {
   const { token, href } = splitToken(win.location.href);
+  if (href !== win.location.href) win.history.replaceState(win.history.state, '', href);
   if (token) {
-    if (href !== win.location.href) win.history.replaceState(win.history.state, '', href);
     try {
       win.sessionStorage.setItem(TOKEN_KEY, token);
     } catch {
