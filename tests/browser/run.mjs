@@ -496,7 +496,7 @@ test("the server's own compact stream, once it has one, is drawn within the boun
   assert.deepEqual(errors, []);
 });
 
-test('the real-time badge shows the scheme and ωΔt, and the step policy when the stats carry one', async () => {
+test('the real-time badge shows the scheme and ωΔt, and the step policy and a recorder stop when the stats carry them', async () => {
   // Today's server: the scheme and ωΔt of the params.
   await page.waitForFunction(() => document.getElementById('st-choice').textContent !== '');
   const params = (await api('GET', '/params')).body;
@@ -509,7 +509,8 @@ test('the real-time badge shows the scheme and ωΔt, and the step policy when t
     srv.onMessage((m) => {
       if (typeof m !== 'string') return ws.send(m);
       const msg = JSON.parse(m);
-      ws.send(msg.type === 'stats' ? JSON.stringify({ ...msg, step_policy: policy }) : m);
+      const extra = { step_policy: policy, recording: null, record_error: 'size cap reached (512 MB), recording stopped' };
+      ws.send(msg.type === 'stats' ? JSON.stringify({ ...msg, ...extra }) : m);
     });
     ws.onMessage((m) => srv.send(m));
   });
@@ -518,9 +519,13 @@ test('the real-time badge shows the scheme and ωΔt, and the step policy when t
   assert.equal(await p.locator('#st-choice').textContent(), 'verlet · ωΔt 0.500');
   assert.equal(await p.locator('#st-policy').textContent(), `step choice: ${policy.reason}`);
   assert.equal(await p.locator('#st-policy').isVisible(), true);
+  // The recorder's stop (a cap) is shown too.
+  assert.equal(await p.locator('#st-rec').textContent(), 'stopped: size cap reached (512 MB), recording stopped');
+  assert.equal(await p.locator('#st-rec-row').isVisible(), true);
   await p.close();
   assert.deepEqual(errors, []);
   assert.equal(await page.locator('#st-policy').isHidden(), true, 'no policy, no reason line');
+  assert.equal(await page.locator('#st-rec-row').isHidden(), true, 'not recording, no row');
 });
 
 test('a server with a control token refuses a viewer, accepts the token', async (t) => {

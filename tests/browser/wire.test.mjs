@@ -10,7 +10,7 @@ import { encodeCompact, encodePositions, kind1ToCompact } from './compact.mjs';
 import { decodeHeader, decodePositions, compactBounds, HEADER_COMPACT, Q_MAX } from '../../web/js/wire.js';
 import { mayControl, splitToken, wsUrl } from '../../web/js/access.js';
 import { stepsPerFrame, MAX_MANUAL_STEPS } from '../../web/js/state.js';
-import { choiceText, realTimeText, stepChoice } from '../../web/js/stats.js';
+import { choiceText, realTimeText, recordingText, stepChoice } from '../../web/js/stats.js';
 
 /** A seeded generator (xorshift32), so a failure can be replayed. */
 function rng(seed) {
@@ -162,4 +162,11 @@ test('real-time badge: scheme, ωΔt and the reason when the server gives them',
   assert.equal(choiceText({ running: false }, null), '');
   assert.equal(realTimeText({ running: true, keeping_real_time: false, real_time_factor: 0.5, pacing: 'fast' }), 'no (×0.50, fast)');
   assert.equal(realTimeText({ running: true, keeping_real_time: true, real_time_factor: null }), 'yes');
+});
+
+test('recording row: the file, or why the recorder stopped', () => {
+  assert.equal(recordingText({ recording: null, record_error: null }), null);
+  assert.equal(recordingText({}), null, 'an older server says nothing');
+  assert.equal(recordingText({ recording: 'drum-20261217.rrd', record_error: null }), 'drum-20261217.rrd');
+  assert.equal(recordingText({ recording: null, record_error: 'size cap of 512 MB reached' }), 'stopped: size cap of 512 MB reached');
 });

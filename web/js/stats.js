@@ -1,5 +1,5 @@
 // The stats table (sim time, steps/s, frames/s received, ω_max·Δt, the real
-// time badge with the scheme and ωΔt stepped with, stability) from `{"type":"stats"}` messages and the answers of
+// time badge with the scheme and ωΔt stepped with, stability, recording) from `{"type":"stats"}` messages and the answers of
 // `POST /api/control`, plus the energy plot fed from the same messages.
 
 import { plotEnergy } from './plot.js';
@@ -72,7 +72,27 @@ export function showStats(s) {
     badge.textContent = 'stable';
     badge.className = 'badge good';
   }
+  showRecording(s);
   plotEnergy(s);
+}
+
+/**
+ * The recording row: the file being written, or why the recorder stopped
+ * (an error, or a size cap the server reports in `record_error`); hidden
+ * when there is neither.
+ */
+function showRecording(s) {
+  const text = recordingText(s);
+  $('st-rec-row').hidden = text === null;
+  $('st-rec').textContent = text || '';
+  $('st-rec').className = s.record_error ? 'bad-text' : '';
+}
+
+/** The recording row's text, null when there is nothing to say. Pure. */
+export function recordingText(s) {
+  if (typeof s.record_error === 'string' && s.record_error) return `stopped: ${s.record_error}`;
+  if (typeof s.recording === 'string' && s.recording) return s.recording;
+  return null;
 }
 
 /** Starts the once-a-second "frames/s received" counter. */
