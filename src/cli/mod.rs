@@ -9,6 +9,7 @@ mod bench;
 mod oscillator;
 mod report;
 mod run;
+mod scenes;
 mod serve;
 mod spectrum;
 mod stress;
@@ -20,6 +21,7 @@ use clap::{Parser, Subcommand};
 use serde::Serialize;
 
 use crate::scene;
+use crate::scene::builtin::{Catalog, SceneRef};
 use crate::sim::integrate::Scheme;
 
 #[derive(Parser, Debug)]
@@ -48,12 +50,18 @@ enum Cmd {
     Stress(StressArgs),
     /// Benchmarks.
     Bench(BenchArgs),
+    /// List the scenes built into this binary, with their descriptions.
+    Scenes(ScenesArgs),
 }
+
+/// How a scene argument reads (see `scene::builtin::SceneRef::parse`).
+const SCENE_HELP: &str = "Scene: a built-in name (`drape scenes` lists them), or a scene file \
+     (an argument with a '/' or ending in .json)";
 
 #[derive(clap::Args, Debug)]
 struct SpectrumArgs {
-    /// Scene file (JSON).
-    scene: PathBuf,
+    #[arg(help = SCENE_HELP)]
+    scene: String,
     /// Probe: a vertex index, or the name of one of the scene's probes.
     #[arg(long)]
     probe: String,
@@ -73,8 +81,8 @@ struct SpectrumArgs {
 
 #[derive(clap::Args, Debug)]
 struct StressArgs {
-    /// Scene file (JSON).
-    scene: PathBuf,
+    #[arg(help = SCENE_HELP)]
+    scene: String,
     /// Trial length in periods 2π/ω_max of the fastest mode.
     #[arg(long, default_value_t = 200.0)]
     periods: f64,
@@ -107,8 +115,8 @@ enum BenchCmd {
 
 #[derive(clap::Args, Debug)]
 struct WpArgs {
-    /// Scene file (JSON).
-    scene: PathBuf,
+    #[arg(help = SCENE_HELP)]
+    scene: String,
     /// Output folder for `<scene>_work_precision.csv` and `.png`.
     #[arg(long, default_value = ".")]
     out: PathBuf,
@@ -129,19 +137,25 @@ struct WpArgs {
 
 #[derive(clap::Args, Debug)]
 struct ServeArgs {
-    /// Scene file to start with; the scenes its folder holds load by name.
-    #[arg(default_value = "scenes/drum.json")]
-    scene: PathBuf,
+    /// Scene to start with: a built-in name or a scene file (the scenes of
+    /// that file's folder then load by name too, unless --scenes is given).
+    #[arg(default_value = "drum")]
+    scene: String,
+    /// A folder of scene files that load by name besides the built-in ones
+    /// (a file there wins over a built-in scene of the same name).
+    #[arg(long)]
+    scenes: Option<PathBuf>,
     /// Address to listen on (port 0: any free port; the chosen one is printed).
     #[arg(long, default_value = "127.0.0.1:8080")]
     addr: std::net::SocketAddr,
     /// Record the session into this Rerun file from the start.
     #[arg(long)]
     rrd: Option<PathBuf>,
-    /// Folder for `POST /api/record` (default: `recordings/` next to the scenes folder).
-    #[arg(long)]
-    recordings: Option<PathBuf>,
-    /// The web client's folder (default: `web/`).
+    /// Folder for `POST /api/record`, created when first needed.
+    #[arg(long, default_value = "recordings")]
+    recordings: PathBuf,
+    /// Serve the web client from this folder, read on every request (for
+    /// development: a reload shows an edit); default: the client built in.
     #[arg(long)]
     web: Option<PathBuf>,
     /// Start paused (manual stepping) instead of playing in real time.
@@ -157,8 +171,8 @@ struct ServeArgs {
 
 #[derive(clap::Args, Debug)]
 struct RunArgs {
-    /// Scene file (JSON).
-    scene: PathBuf,
+    #[arg(help = SCENE_HELP)]
+    scene: String,
     /// Simulated time to run, s (default: the scene's duration).
     #[arg(long, conflicts_with = "steps")]
     duration: Option<f64>,
@@ -210,6 +224,13 @@ struct OscArgs {
     json: bool,
 }
 
+#[derive(clap::Args, Debug)]
+struct ScenesArgs {
+    /// Print a JSON array of `{"name", "description"}` on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
 /// A user error (bad flag, bad scene): printed as one line, exit code 2.
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]
@@ -238,6 +259,7 @@ pub fn main() -> ExitCode {
         Cmd::Bench(a) => match a.what {
             BenchCmd::WorkPrecision(w) => bench::cmd_work_precision(w),
         },
+        Cmd::Scenes(a) => scenes::cmd_scenes(a),
     };
     match res {
         Ok(()) => ExitCode::SUCCESS,
@@ -295,9 +317,12 @@ fn set_threads(threads: Option<usize>) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Loads a scene, turning its error into a one-line bad-input error.
-fn load_scene(path: &Path) -> anyhow::Result<scene::Scene> {
-    scene::load(path).map_err(|e| bad(e.to_string()))
+/// Loads the scene an argument names (a built-in name or a file), turning
+/// its error into a one-line bad-input error.
+fn load_scene(arg: &str) -> anyhow::Result<scene::Scene> {
+    Catalog::default()
+        .load_ref(&SceneRef::parse(arg))
+        .map_err(|e| bad(e.to_string()))
 }
 
 fn parse_scheme(s: &str, flag: &str) -> anyhow::Result<Scheme> {

@@ -1,8 +1,7 @@
 //! `drape serve`: the live server until Ctrl-C.
 
-use std::path::PathBuf;
-
 use super::{ServeArgs, bad};
+use crate::scene::builtin::{self, Catalog, SceneRef};
 
 pub(super) fn cmd_serve(a: ServeArgs) -> anyhow::Result<()> {
     use std::io::Write;
@@ -13,23 +12,43 @@ pub(super) fn cmd_serve(a: ServeArgs) -> anyhow::Result<()> {
         )
         .with_writer(std::io::stderr)
         .try_init();
-    if !a.scene.is_file() {
-        return Err(bad(format!("{}: (file): no such scene file", a.scene.display())));
-    }
-    let scene_dir = match a.scene.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
+    let initial = SceneRef::parse(&a.scene);
+    // The folder whose scenes load by name: --scenes, else that of a scene
+    // file given, else none (the built-in scenes only).
+    let dir = match (&a.scenes, &initial) {
+        (Some(d), _) => {
+            if !d.is_dir() {
+                return Err(bad(format!("--scenes: {}: no such folder", d.display())));
+            }
+            Some(d.clone())
+        }
+        (None, SceneRef::File(p)) => Some(match p.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => ".".into(),
+        }),
+        (None, SceneRef::Name(_)) => None,
     };
-    let mut config = crate::serve::Config::new(scene_dir, a.scene.clone());
+    let scenes = Catalog::new(dir);
+    match &initial {
+        SceneRef::File(p) if !p.is_file() => {
+            return Err(bad(format!("{}: (file): no such scene file", p.display())));
+        }
+        SceneRef::Name(n) if scenes.file(n).is_none() && builtin::get(n).is_none() => {
+            return Err(bad(format!(
+                "{n}: no such scene (built-in: {}; a file needs a '/' or the .json suffix)",
+                scenes.names().join(", ")
+            )));
+        }
+        _ => {}
+    }
+    let mut config = crate::serve::Config::new(".", ".");
+    config.scenes = scenes;
+    config.initial_scene = initial;
     config.addr = a.addr;
     config.rrd = a.rrd;
     config.cors_origin = a.cors_origin;
-    if let Some(r) = a.recordings {
-        config.recordings_dir = r;
-    }
-    if let Some(w) = a.web {
-        config.web_dir = w;
-    }
+    config.recordings_dir = a.recordings;
+    config.web_dir = a.web;
     config.runner.running = !a.paused;
     if a.fast {
         config.runner.pacing = crate::serve::sim_thread::Pacing::Fast;

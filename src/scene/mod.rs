@@ -6,6 +6,7 @@
 //! JSON shapes live here and in `server`; nothing in the numerical core
 //! derives `Deserialize` or `Serialize`.
 
+pub mod builtin;
 pub mod collision;
 
 use std::path::{Path, PathBuf};

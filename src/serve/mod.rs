@@ -11,6 +11,7 @@
 //! Scenes are built off the sim thread (`spawn_blocking`), then handed over
 //! whole, so loading a big scene does not stall the running one.
 
+pub mod assets;
 pub mod sim_thread;
 
 use std::net::SocketAddr;
@@ -38,6 +39,7 @@ use tower_http::trace::TraceLayer;
 
 use crate::run::flow_slice::FlowSlice;
 use crate::run::session::Session;
+use crate::scene::builtin::{Catalog, LookupError, SceneRef};
 use crate::scene::{self, SceneError};
 use crate::serve::sim_thread::{Pacing, Published, Runner, RunnerGone, RunnerOptions, SimError, Stats};
 use crate::sim::integrate::Scheme;
@@ -55,12 +57,14 @@ const STATS_PERIOD: Duration = Duration::from_millis(66);
 pub struct Config {
     /// Address to bind; port 0 picks a free one (see [`Server::addr`]).
     pub addr: SocketAddr,
-    /// The only folder scenes load from by name.
-    pub scene_dir: PathBuf,
-    /// The scene file to start with.
-    pub initial_scene: PathBuf,
-    /// The web client (`index.html`, `app.js`, `node_modules/three`).
-    pub web_dir: PathBuf,
+    /// The scenes that load by name: the built-in ones and, when it has a
+    /// folder, that folder's files (no path ever comes from a client).
+    pub scenes: Catalog,
+    /// The scene to start with.
+    pub initial_scene: SceneRef,
+    /// The web client's folder (`index.html`, `app.js`, `node_modules/three`),
+    /// read from disk on every request; `None`: the client built into the binary.
+    pub web_dir: Option<PathBuf>,
     /// Where `POST /api/record` writes `.rrd` files.
     pub recordings_dir: PathBuf,
     /// Record from the start into this file (`drape serve --rrd`).
@@ -71,8 +75,9 @@ pub struct Config {
 }
 
 impl Config {
-    /// Loopback on a free port, scenes from `scene_dir`, starting with
-    /// `initial_scene`, recordings next to the scenes folder.
+    /// Loopback on a free port, the built-in scenes and those of `scene_dir`,
+    /// starting with the file `initial_scene`, recordings next to the scenes
+    /// folder, the built-in web client.
     pub fn new(scene_dir: impl Into<PathBuf>, initial_scene: impl Into<PathBuf>) -> Self {
         let scene_dir = scene_dir.into();
         let recordings_dir = scene_dir
@@ -81,24 +86,14 @@ impl Config {
             .unwrap_or_else(|| PathBuf::from("recordings"));
         Self {
             addr: SocketAddr::from(([127, 0, 0, 1], 0)),
-            scene_dir,
-            initial_scene: initial_scene.into(),
-            web_dir: default_web_dir(),
+            scenes: Catalog::new(Some(scene_dir)),
+            initial_scene: SceneRef::File(initial_scene.into()),
+            web_dir: None,
             recordings_dir,
             rrd: None,
             runner: RunnerOptions::default(),
             cors_origin: None,
         }
-    }
-}
-
-/// `web/` under the working directory, else the one of this source tree.
-pub fn default_web_dir() -> PathBuf {
-    let local = PathBuf::from("web");
-    if local.join("index.html").is_file() {
-        local
-    } else {
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("web")
     }
 }
 
@@ -143,10 +138,18 @@ impl Server {
 
 /// Loads the initial scene, starts the sim thread, binds and serves.
 pub async fn spawn(config: Config) -> Result<Server, ServerError> {
-    let path = config.initial_scene.clone();
-    let session = tokio::task::spawn_blocking(move || scene::load(&path).map(Session::new))
+    let (scenes, initial) = (config.scenes.clone(), config.initial_scene.clone());
+    let session = tokio::task::spawn_blocking(move || scenes.load_ref(&initial).map(Session::new))
         .await
-        .expect("building the initial scene panicked")?;
+        .expect("building the initial scene panicked")
+        .map_err(|e| match e {
+            LookupError::Invalid(e) => ServerError::Scene(e),
+            other => ServerError::Scene(SceneError {
+                file: "(scene)".into(),
+                field: "(name)".into(),
+                reason: other.to_string(),
+            }),
+        })?;
     let runner = Runner::spawn(session, config.runner);
     if let Some(rrd) = &config.rrd {
         start_cli_recording(&runner, rrd.clone()).await?;
@@ -160,7 +163,7 @@ pub async fn spawn(config: Config) -> Result<Server, ServerError> {
         frames,
         stats_text,
         flow_text,
-        scene_dir: config.scene_dir.clone(),
+        scenes: config.scenes.clone(),
         recordings_dir: config.recordings_dir.clone(),
         stop: stop_rx.clone(),
         clients: AtomicUsize::new(0),
@@ -235,7 +238,7 @@ struct Inner {
     /// The `{"type":"flow_slice"}` message of the latest flow slice, encoded
     /// once for every client (empty when the scene has no fluid).
     flow_text: watch::Receiver<Utf8Bytes>,
-    scene_dir: PathBuf,
+    scenes: Catalog,
     recordings_dir: PathBuf,
     /// Flips to true on shutdown; WebSocket tasks watch it.
     stop: watch::Receiver<bool>,
@@ -283,19 +286,32 @@ fn router(state: AppState, config: &Config) -> Result<Router, ServerError> {
         .layer(axum::middleware::map_response(json_errors))
         .with_state(state.clone());
 
-    let web = &config.web_dir;
-    if !web.join("index.html").is_file() {
-        tracing::warn!(dir = %web.display(), "no web client there (index.html missing)");
-    }
-    let mut app = Router::new()
-        .nest("/api", api)
-        // Only three.js of the npm packages is served.
-        .nest_service(
-            "/node_modules/three",
-            ServeDir::new(web.join("node_modules/three")),
-        )
-        .route("/node_modules/{*rest}", any(|| async { StatusCode::NOT_FOUND }))
-        .fallback_service(ServeDir::new(web))
+    let mut app = Router::new().nest("/api", api);
+    app = match &config.web_dir {
+        // Development: from disk on every request, so a reload shows an edit.
+        Some(web) => {
+            if !web.join("index.html").is_file() {
+                tracing::warn!(dir = %web.display(), "no web client there (index.html missing)");
+            }
+            app
+                // Only three.js of the npm packages is served.
+                .nest_service(
+                    "/node_modules/three",
+                    ServeDir::new(web.join("node_modules/three")),
+                )
+                .route("/node_modules/{*rest}", any(|| async { StatusCode::NOT_FOUND }))
+                .fallback_service(ServeDir::new(web))
+        }
+        None => {
+            if !assets::THREE_EMBEDDED {
+                tracing::warn!(
+                    "this drape was built without three.js (no `npm ci` in web/): the client page says so"
+                );
+            }
+            app.fallback(assets::serve)
+        }
+    };
+    let mut app = app
         .layer(CompressionLayer::new())
         // Outside the compression layer: an upgraded connection has no body to compress.
         .route("/ws", get(ws_upgrade).with_state(state));
@@ -519,12 +535,9 @@ async fn health() -> Json<Value> {
     Json(json!({"status": "ok"}))
 }
 
+/// The built-in scenes and those of the `--scenes` folder, by name.
 async fn list_scenes(State(app): State<AppState>) -> Json<Vec<String>> {
-    let names = files_with_ext(&app.0.scene_dir, "json")
-        .into_iter()
-        .map(|(n, _)| n.trim_end_matches(".json").to_string())
-        .collect();
-    Json(names)
+    Json(app.0.scenes.names())
 }
 
 /// The current scene: topology for drawing, obstacles, parameters.
@@ -614,7 +627,9 @@ async fn post_scene(
     ApiJson(body): ApiJson<SceneBody>,
 ) -> Result<Json<Value>, ApiError> {
     let inner = &app.0;
-    let scene_dir = inner.scene_dir.clone();
+    let scenes = inner.scenes.clone();
+    // Inline scenes' OBJ paths resolve in the scenes folder (none: the working directory).
+    let scene_dir = scenes.dir().map(Path::to_path_buf).unwrap_or_default();
     let built = match (body.name, body.scene) {
         (Some(name), None) => {
             let Value::String(name) = name else {
@@ -622,19 +637,27 @@ async fn post_scene(
             };
             check_name("name", &name)?;
             let stem = name.strip_suffix(".json").unwrap_or(&name).to_string();
-            let path = scene_dir.join(format!("{stem}.json"));
-            if !path.is_file() {
-                let known: Vec<String> = files_with_ext(&scene_dir, "json")
-                    .into_iter()
-                    .map(|(n, _)| n.trim_end_matches(".json").to_string())
-                    .collect();
+            if scenes.file(&stem).is_none() && scene::builtin::get(&stem).is_none() {
                 return Err(ApiError::field(
                     StatusCode::NOT_FOUND,
                     "name",
-                    format!("name: no scene '{stem}' (available: {})", known.join(", ")),
+                    format!(
+                        "name: no scene '{stem}' (available: {})",
+                        scenes.names().join(", ")
+                    ),
                 ));
             }
-            tokio::task::spawn_blocking(move || scene::load(&path).map(Session::new)).await
+            tokio::task::spawn_blocking(move || {
+                scenes.load(&stem).map(Session::new).map_err(|e| match e {
+                    LookupError::Invalid(e) => e,
+                    other => SceneError {
+                        file: stem.clone(),
+                        field: "name".into(),
+                        reason: other.to_string(),
+                    },
+                })
+            })
+            .await
         }
         (None, Some(scene)) => {
             check_inline_paths(&scene)?;

@@ -367,3 +367,52 @@ fn bad_flags_exit_2() {
         assert!(!err.contains("panicked"), "{args:?}: {err}");
     }
 }
+
+#[test]
+fn a_built_in_name_runs_the_shipped_file() {
+    let by_name = run_json(&["run", "square_drum", "--steps", "5", "--threads", "1", "--json"]);
+    let by_path = run_json(&[
+        "run",
+        "scenes/square_drum.json",
+        "--steps",
+        "5",
+        "--threads",
+        "1",
+        "--json",
+    ]);
+    for key in [
+        "scene",
+        "vertices",
+        "springs",
+        "dt",
+        "energy_initial",
+        "energy_final",
+        "stages",
+    ] {
+        assert_eq!(by_name[key], by_path[key], "{key}");
+    }
+}
+
+#[test]
+fn json_reports_print_their_keys_sorted() {
+    // Scripts diff these lines; the order has been alphabetical since the start.
+    let out = drape()
+        .args(["run", "youngs_modulus", "--steps", "2", "--json"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8(out.stdout).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let mut keys: Vec<&String> = v.as_object().unwrap().keys().collect();
+    keys.sort();
+    let mut at = 0;
+    for k in keys {
+        let i = text[at..]
+            .find(&format!("\"{k}\":"))
+            .unwrap_or_else(|| panic!("{k} out of order"));
+        at += i;
+    }
+    assert!(
+        text.contains("\"youngs_modulus\":{\"elongation\":"),
+        "nested keys sorted too"
+    );
+}

@@ -7,6 +7,7 @@ mod analysis;
 mod cli;
 mod collision;
 mod fluid;
+mod install;
 mod parachute;
 mod physics;
 #[cfg(feature = "rerun")]
