@@ -16,6 +16,7 @@
 //! derives `Deserialize` or `Serialize`.
 
 mod build;
+pub mod builtin;
 pub mod file;
 mod tolerance;
 mod typed;
