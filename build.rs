@@ -1,5 +1,5 @@
-//! Embeds the shipped scenes (`scenes/*.json`) and the web client (`web/*.html`,
-//! `web/*.js`, `web/*.css`, and the three.js files the client imports from
+//! Embeds the shipped scenes (`scenes/*.json`) and the web client (`.html`,
+//! `.js`, `.css` in `web/` and its subfolders, and the three.js files the client imports from
 //! `web/node_modules/three`) into the binary, so that an installed `drape`
 //! needs neither the source tree nor the network.
 //!
@@ -48,7 +48,7 @@ fn main() {
 
 /// The client's own files by glob, and the three.js modules they reach.
 fn web_assets(web: &Path, out: &Path) -> String {
-    let client = files_with_ext(web, &["html", "js", "css"]);
+    let client = client_files(web);
     let three = web.join("node_modules/three");
     let three_files = if three.join("build/three.module.js").is_file() {
         three_closure(&client, &three)
@@ -63,9 +63,9 @@ fn web_assets(web: &Path, out: &Path) -> String {
     let mut code = String::from("/// The web client: (URL path, bytes).\n");
     code.push_str("pub static WEB_ASSETS: &[(&str, &[u8])] = &[\n");
     for path in &client {
-        let name = path.file_name().and_then(|s| s.to_str()).unwrap_or_default();
+        let rel = path.strip_prefix(web).unwrap_or(path).display().to_string().replace('\\', "/");
         let mut source = path.clone();
-        if name == "index.html" && !embedded {
+        if rel == "index.html" && !embedded {
             // The page itself says what is missing.
             let html = std::fs::read_to_string(path).unwrap_or_default();
             let html = match html.find("<body>") {
@@ -77,7 +77,7 @@ fn web_assets(web: &Path, out: &Path) -> String {
         }
         writeln!(
             code,
-            "    (\"/{name}\", include_bytes!({:?})),",
+            "    (\"/{rel}\", include_bytes!({:?})),",
             source.display().to_string()
         )
         .unwrap();
@@ -167,6 +167,27 @@ fn import_specifiers(text: &str) -> Vec<String> {
         }
     }
     specs
+}
+
+/// The client's own files: `.html`, `.js` and `.css` in `web/` and in its
+/// subfolders (the ES modules under `web/js/`), never `node_modules`; sorted.
+fn client_files(web: &Path) -> Vec<PathBuf> {
+    let mut files = files_with_ext(web, &["html", "js", "css"]);
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(web)
+        .map(|rd| rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_dir()).collect())
+        .unwrap_or_default();
+    dirs.sort();
+    while let Some(d) = dirs.pop() {
+        if d.file_name().is_some_and(|n| n == "node_modules" || n.to_string_lossy().starts_with('.')) {
+            continue;
+        }
+        files.extend(files_with_ext(&d, &["html", "js", "css"]));
+        if let Ok(rd) = std::fs::read_dir(&d) {
+            dirs.extend(rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_dir()));
+        }
+    }
+    files.sort();
+    files
 }
 
 /// The files of `dir` (not below) whose extension is one of `exts`, sorted.

@@ -1,5 +1,6 @@
-//! The web client built into the binary (by `build.rs`: `web/*.html`,
-//! `web/*.js`, `web/*.css` and the three.js modules they import), served
+//! The web client built into the binary (by `build.rs`: the `.html`, `.js`
+//! and `.css` files of `web/` and its subfolders, and the three.js modules
+//! they import), served
 //! when no `--web DIR` is given, so an installed `drape serve` needs no
 //! source tree and no network.
 
@@ -55,6 +56,10 @@ mod tests {
         let page = std::str::from_utf8(get("/").unwrap()).unwrap();
         assert!(page.contains("importmap"));
         assert!(get("/app.js").is_some() && get("/style.css").is_some());
+        // The ES modules app.js imports, from web/js/.
+        for m in ["wire", "api", "view", "panel"] {
+            assert!(get(&format!("/js/{m}.js")).is_some(), "/js/{m}.js not embedded");
+        }
         assert_eq!(content_type("/app.js"), "text/javascript; charset=utf-8");
         assert_eq!(content_type("/index.html"), "text/html; charset=utf-8");
         assert!(get("/Cargo.toml").is_none() && get("/../Cargo.toml").is_none());
