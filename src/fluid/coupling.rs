@@ -306,10 +306,31 @@ impl Coupling {
         if self.spec.added_mass > 0.0 {
             self.spread_bank(world, &mut rep);
         }
+        self.prepare_surface(world);
+        let Some(div_ratio) = self.exchange_rounds(world, dt_f, &mut rep) else {
+            return self.stop(world);
+        };
+        self.give_fabric(world, dt_f, &mut rep);
+        if self.spec.added_mass > 0.0 {
+            self.arm_added_mass(world);
+        }
+        for c in 0..3 {
+            rep.force[c] = rep.impulse_on_points[c] / dt_f;
+        }
+        rep.div_ratio = div_ratio;
+        self.sub_left = n_sub;
+        self.book_totals(&rep, div_ratio, t0);
+        self.last = rep;
+        true
+    }
+
+    /// Normals, lumped areas and the fabric's total velocity (the
+    /// integrated part plus any field) of the coupled surface; zeroes the
+    /// step's impulse.
+    fn prepare_surface(&mut self, world: &World) {
         let x = &world.state.x;
         vertex_normals_into(&world.topo.mesh, x, &mut self.normals);
         ib::lumped_areas(&world.topo.mesh, x, &mut self.areas);
-        // The fabric's total velocity (the integrated part plus any field).
         self.vel.copy_from_slice(&world.state.w);
         if let Some(f) = &world.drive.field {
             for &v in &self.spec.coupled {
@@ -324,6 +345,12 @@ impl Coupling {
             let v = v as usize;
             self.impulse[3 * v..3 * v + 3].fill(0.0);
         }
+    }
+
+    /// The exchange–projection rounds of one fluid step. Returns the
+    /// largest `div_after / div_tolerance` over the rounds, or `None` when
+    /// the flow became non-finite.
+    fn exchange_rounds(&mut self, world: &World, dt_f: f64, rep: &mut FluidStepReport) -> Option<f64> {
         let mut div_ratio: f64 = 0.0;
         for round in 0..self.spec.rounds {
             let p0 = self.fluid.momentum();
@@ -335,15 +362,16 @@ impl Coupling {
                 areas: &self.areas,
                 verts: &self.spec.coupled,
             };
-            let Ok(ex) = self.ib.exchange(
-                &mut self.fluid,
-                dt_f,
-                surf,
-                &mut self.round_impulse,
-                &mut self.jump,
-            ) else {
-                return self.stop(world);
-            };
+            let ex = self
+                .ib
+                .exchange(
+                    &mut self.fluid,
+                    dt_f,
+                    surf,
+                    &mut self.round_impulse,
+                    &mut self.jump,
+                )
+                .ok()?;
             let p1 = self.fluid.momentum();
             for c in 0..3 {
                 rep.fluid_momentum_change[c] += p1[c] - p0[c];
@@ -361,11 +389,9 @@ impl Coupling {
             } else {
                 self.fluid.project_again(dt_f)
             };
-            let Ok(fr) = projected else {
-                return self.stop(world);
-            };
+            let fr = projected.ok()?;
             if fr.non_finite {
-                return self.stop(world);
+                return None;
             }
             if fr.div_tolerance > 0.0 {
                 div_ratio = div_ratio.max(fr.div_after / fr.div_tolerance);
@@ -377,7 +403,13 @@ impl Coupling {
             }
             rep.fluid = fr;
         }
-        // The jump [p] of the whole step (the exchange wrote the last round's).
+        Some(div_ratio)
+    }
+
+    /// The jump [p] of the whole step (the exchange wrote the last round's),
+    /// and the fabric's share of the impulse: the external velocity J / m
+    /// on moving vertices.
+    fn give_fabric(&mut self, world: &mut World, dt_f: f64, rep: &mut FluidStepReport) {
         for &v in &self.spec.coupled {
             let v = v as usize;
             let n = self.normals[v];
@@ -388,7 +420,6 @@ impl Coupling {
                 0.0
             };
         }
-        // The fabric's share: the external velocity J / m on moving vertices.
         for &v in &self.spec.coupled {
             let v = v as usize;
             let im = world.inv_mass()[v];
@@ -411,27 +442,27 @@ impl Coupling {
                 rep.impulse_on_fabric[c] += m * (world.state.w[3 * v + c] - before[c]);
             }
         }
-        if self.spec.added_mass > 0.0 {
-            // The sub-steps start from here; each coupled vertex drags an
-            // air layer of mass m_a = added_mass · ρ · A · h normal to it.
-            let layer = self.spec.added_mass * self.fluid.params().density * self.fluid.params().cell_size;
-            for &v in &self.spec.coupled {
-                let v = v as usize;
-                let im = world.inv_mass()[v];
-                let ma = layer * self.areas[v];
-                self.added_share[v] = if im > 0.0 && ma > 0.0 {
-                    ma / (ma + 1.0 / im)
-                } else {
-                    0.0
-                };
-                self.w_ref[3 * v..3 * v + 3].copy_from_slice(&world.state.w[3 * v..3 * v + 3]);
-            }
+    }
+
+    /// The sub-steps start from here; each coupled vertex drags an air
+    /// layer of mass m_a = added_mass · ρ · A · h normal to it.
+    fn arm_added_mass(&mut self, world: &World) {
+        let layer = self.spec.added_mass * self.fluid.params().density * self.fluid.params().cell_size;
+        for &v in &self.spec.coupled {
+            let v = v as usize;
+            let im = world.inv_mass()[v];
+            let ma = layer * self.areas[v];
+            self.added_share[v] = if im > 0.0 && ma > 0.0 {
+                ma / (ma + 1.0 / im)
+            } else {
+                0.0
+            };
+            self.w_ref[3 * v..3 * v + 3].copy_from_slice(&world.state.w[3 * v..3 * v + 3]);
         }
-        for c in 0..3 {
-            rep.force[c] = rep.impulse_on_points[c] / dt_f;
-        }
-        rep.div_ratio = div_ratio;
-        self.sub_left = n_sub;
+    }
+
+    /// Adds the step to the running totals.
+    fn book_totals(&mut self, rep: &FluidStepReport, div_ratio: f64, t0: std::time::Instant) {
         let t = &mut self.totals;
         t.fluid_steps += 1;
         for c in 0..3 {
@@ -444,8 +475,6 @@ impl Coupling {
         });
         t.max_div_ratio = t.max_div_ratio.max(div_ratio);
         t.fluid_wall_s += t0.elapsed().as_secs_f64();
-        self.last = rep;
-        true
     }
 
     fn stop(&mut self, world: &mut World) -> bool {

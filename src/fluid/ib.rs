@@ -164,7 +164,7 @@ impl IbCoupler {
         &mut self,
         fluid: &mut Fluid,
         dt: f64,
-        surf: Surface<'_>,
+        mut surf: Surface<'_>,
         impulse_out: &mut [f64],
         jump_out: &mut [f64],
     ) -> Result<ExchangeReport, FluidError> {
@@ -174,35 +174,48 @@ impl IbCoupler {
                 reason: "must be finite and > 0".into(),
             });
         }
-        let nv = surf.positions.len() / 3;
-        let short = |name: &str, len: usize, need: usize| -> Result<(), FluidError> {
-            if len < need {
-                Err(FluidError {
-                    field: name.into(),
-                    reason: format!("has {len} entries, needs {need}"),
-                })
-            } else {
-                Ok(())
-            }
-        };
-        short("velocities", surf.velocities.len(), 3 * nv)?;
-        short("inv_mass", surf.inv_mass.len(), nv)?;
-        short("normals", surf.normals.len(), nv)?;
-        short("areas", surf.areas.len(), nv)?;
-        short("impulse_out", impulse_out.len(), 3 * nv)?;
-        short("jump_out", jump_out.len(), nv)?;
-        if let Some(&v) = surf.verts.iter().find(|&&v| v as usize >= nv) {
-            return Err(FluidError {
-                field: "verts".into(),
-                reason: format!("vertex {v} out of range ({nv} vertices)"),
-            });
-        }
+        check_lengths(&surf, impulse_out, jump_out)?;
         self.reserve(surf.verts.len());
-        let no_slip = self.params.no_slip;
-        let sigma = self.params.permeability;
-        let mut report = ExchangeReport::default();
         // Stencils and compliances do not change during the sweeps: the
         // points do not move within one exchange.
+        let mut report = ExchangeReport {
+            points_coupled: self.build_stencils(fluid, dt, &surf, impulse_out, jump_out),
+            ..Default::default()
+        };
+        for sweep in 0..=self.params.sweeps {
+            let last = sweep == self.params.sweeps;
+            let max_slip = self.sweep(fluid, dt, &mut surf, impulse_out, last);
+            if sweep == 0 {
+                report.max_slip_before = max_slip;
+            }
+            report.max_slip_after = max_slip;
+        }
+        for &v in surf.verts {
+            let v = v as usize;
+            let n = surf.normals[v];
+            let j: f64 = (0..3).map(|c| impulse_out[3 * v + c] * n[c]).sum();
+            let area = surf.areas[v];
+            jump_out[v] = if area > 0.0 { j / (area * dt) } else { 0.0 };
+            for c in 0..3 {
+                report.impulse_on_points[c] += impulse_out[3 * v + c];
+            }
+        }
+        Ok(report)
+    }
+
+    /// Fills the stencils and compliances of every point (zero compliance:
+    /// the point does not couple) and zeroes its impulse and jump. Returns
+    /// the number of coupled points.
+    fn build_stencils(
+        &mut self,
+        fluid: &Fluid,
+        dt: f64,
+        surf: &Surface<'_>,
+        impulse_out: &mut [f64],
+        jump_out: &mut [f64],
+    ) -> usize {
+        let sigma = self.params.permeability;
+        let mut coupled = 0;
         for (p, &v) in surf.verts.iter().enumerate() {
             let v = v as usize;
             let x = [
@@ -234,101 +247,128 @@ impl IbCoupler {
             let finite = n.iter().all(|c| c.is_finite()) && k.is_finite();
             self.compliance[p] = if reach && finite && k > 0.0 { k } else { 0.0 };
             if self.compliance[p] > 0.0 {
-                report.points_coupled += 1;
+                coupled += 1;
             }
             for c in 0..3 {
                 impulse_out[3 * v + c] = 0.0;
             }
             jump_out[v] = 0.0;
         }
-        for sweep in 0..=self.params.sweeps {
-            let mut max_slip = 0.0f64;
-            for (p, &v) in surf.verts.iter().enumerate() {
-                let k = self.compliance[p];
-                if k == 0.0 {
-                    continue;
-                }
-                let v = v as usize;
-                let n = surf.normals[v];
-                let stencils = &self.stencils[p];
-                // Fluid minus vertex velocity at the point (0 along a
-                // component whose stencil reaches no free node).
-                let relative = |fluid: &Fluid, vel: &[f64]| -> [f64; 3] {
-                    std::array::from_fn(|c| {
-                        if stencils[c].len > 0 {
-                            fluid.interpolate(c, &stencils[c]) - vel[3 * v + c]
-                        } else {
-                            0.0
-                        }
-                    })
-                };
-                let rv = relative(fluid, surf.velocities);
-                let rel = rv[0] * n[0] + rv[1] * n[1] + rv[2] * n[2];
-                let area = surf.areas[v];
-                let j_total: f64 = (0..3).map(|c| impulse_out[3 * v + c] * n[c]).sum();
-                let seep = if area > 0.0 {
-                    sigma * j_total / (area * dt)
-                } else {
-                    0.0
-                };
-                let slip = rel - seep;
-                let residual = if no_slip {
-                    let t2: f64 = (0..3).map(|c| (rv[c] - rel * n[c]).powi(2)).sum();
-                    (slip * slip + t2).sqrt()
-                } else {
-                    slip.abs()
-                };
-                max_slip = max_slip.max(residual);
-                if sweep == self.params.sweeps {
-                    // Last pass only measures what is left.
-                    continue;
-                }
-                let dj = slip / k;
-                for c in 0..3 {
-                    let jc = dj * n[c];
-                    if stencils[c].len > 0 {
-                        fluid.spread(c, &stencils[c], -jc);
-                        impulse_out[3 * v + c] += jc;
-                        surf.velocities[3 * v + c] += jc * surf.inv_mass[v];
-                    }
-                }
-                if no_slip {
-                    // The tangential relative velocity after the normal
-                    // increment, removed component by component (each
-                    // component has its own stencil and compliance); what
-                    // this leaves along n the next sweep takes up.
-                    let rv = relative(fluid, surf.velocities);
-                    let rn = rv[0] * n[0] + rv[1] * n[1] + rv[2] * n[2];
-                    for c in 0..3 {
-                        let kc = self.component_compliance[p][c];
-                        if kc == 0.0 {
-                            continue;
-                        }
-                        let st = &stencils[c];
-                        let jc = (rv[c] - rn * n[c]) / kc;
-                        fluid.spread(c, st, -jc);
-                        impulse_out[3 * v + c] += jc;
-                        surf.velocities[3 * v + c] += jc * surf.inv_mass[v];
-                    }
-                }
+        coupled
+    }
+
+    /// One Gauss–Seidel sweep over the points; with `last` it only measures.
+    /// Returns the largest residual seen before each point's increment.
+    fn sweep(
+        &mut self,
+        fluid: &mut Fluid,
+        dt: f64,
+        surf: &mut Surface<'_>,
+        impulse_out: &mut [f64],
+        last: bool,
+    ) -> f64 {
+        let no_slip = self.params.no_slip;
+        let sigma = self.params.permeability;
+        let mut max_slip = 0.0f64;
+        for (p, &v) in surf.verts.iter().enumerate() {
+            let k = self.compliance[p];
+            if k == 0.0 {
+                continue;
             }
-            if sweep == 0 {
-                report.max_slip_before = max_slip;
-            }
-            report.max_slip_after = max_slip;
-        }
-        for &v in surf.verts {
             let v = v as usize;
             let n = surf.normals[v];
-            let j: f64 = (0..3).map(|c| impulse_out[3 * v + c] * n[c]).sum();
+            let stencils = &self.stencils[p];
+            // Fluid minus vertex velocity at the point (0 along a
+            // component whose stencil reaches no free node).
+            let relative = |fluid: &Fluid, vel: &[f64]| -> [f64; 3] {
+                std::array::from_fn(|c| {
+                    if stencils[c].len > 0 {
+                        fluid.interpolate(c, &stencils[c]) - vel[3 * v + c]
+                    } else {
+                        0.0
+                    }
+                })
+            };
+            let rv = relative(fluid, surf.velocities);
+            let rel = rv[0] * n[0] + rv[1] * n[1] + rv[2] * n[2];
             let area = surf.areas[v];
-            jump_out[v] = if area > 0.0 { j / (area * dt) } else { 0.0 };
+            let j_total: f64 = (0..3).map(|c| impulse_out[3 * v + c] * n[c]).sum();
+            let seep = if area > 0.0 {
+                sigma * j_total / (area * dt)
+            } else {
+                0.0
+            };
+            let slip = rel - seep;
+            let residual = if no_slip {
+                let t2: f64 = (0..3).map(|c| (rv[c] - rel * n[c]).powi(2)).sum();
+                (slip * slip + t2).sqrt()
+            } else {
+                slip.abs()
+            };
+            max_slip = max_slip.max(residual);
+            if last {
+                // Last pass only measures what is left.
+                continue;
+            }
+            let dj = slip / k;
             for c in 0..3 {
-                report.impulse_on_points[c] += impulse_out[3 * v + c];
+                let jc = dj * n[c];
+                if stencils[c].len > 0 {
+                    fluid.spread(c, &stencils[c], -jc);
+                    impulse_out[3 * v + c] += jc;
+                    surf.velocities[3 * v + c] += jc * surf.inv_mass[v];
+                }
+            }
+            if no_slip {
+                // The tangential relative velocity after the normal
+                // increment, removed component by component (each
+                // component has its own stencil and compliance); what
+                // this leaves along n the next sweep takes up.
+                let rv = relative(fluid, surf.velocities);
+                let rn = rv[0] * n[0] + rv[1] * n[1] + rv[2] * n[2];
+                for c in 0..3 {
+                    let kc = self.component_compliance[p][c];
+                    if kc == 0.0 {
+                        continue;
+                    }
+                    let st = &stencils[c];
+                    let jc = (rv[c] - rn * n[c]) / kc;
+                    fluid.spread(c, st, -jc);
+                    impulse_out[3 * v + c] += jc;
+                    surf.velocities[3 * v + c] += jc * surf.inv_mass[v];
+                }
             }
         }
-        Ok(report)
+        max_slip
     }
+}
+
+/// Every per-vertex slice is long enough and every coupled vertex exists.
+fn check_lengths(surf: &Surface<'_>, impulse_out: &[f64], jump_out: &[f64]) -> Result<(), FluidError> {
+    let nv = surf.positions.len() / 3;
+    let short = |name: &str, len: usize, need: usize| -> Result<(), FluidError> {
+        if len < need {
+            Err(FluidError {
+                field: name.into(),
+                reason: format!("has {len} entries, needs {need}"),
+            })
+        } else {
+            Ok(())
+        }
+    };
+    short("velocities", surf.velocities.len(), 3 * nv)?;
+    short("inv_mass", surf.inv_mass.len(), nv)?;
+    short("normals", surf.normals.len(), nv)?;
+    short("areas", surf.areas.len(), nv)?;
+    short("impulse_out", impulse_out.len(), 3 * nv)?;
+    short("jump_out", jump_out.len(), nv)?;
+    if let Some(&v) = surf.verts.iter().find(|&&v| v as usize >= nv) {
+        return Err(FluidError {
+            field: "verts".into(),
+            reason: format!("vertex {v} out of range ({nv} vertices)"),
+        });
+    }
+    Ok(())
 }
 
 /// Lumped vertex areas: a third of every adjacent triangle's area, m².

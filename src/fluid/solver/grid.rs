@@ -1,0 +1,193 @@
+//! The staggered grid's geometry, trilinear sampling, characteristics and
+//! the cell divergence.
+
+use rayon::prelude::*;
+
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Grid {
+    pub(super) n: [usize; 3],
+    pub(super) h: f64,
+    pub(super) origin: [f64; 3],
+    /// Node counts of component c along each axis.
+    pub(super) dims: [[usize; 3]; 3],
+}
+
+impl Grid {
+    pub(super) fn new(n: [usize; 3], h: f64, origin: [f64; 3]) -> Self {
+        let mut dims = [n; 3];
+        for (c, d) in dims.iter_mut().enumerate() {
+            d[c] += 1;
+        }
+        Self { n, h, origin, dims }
+    }
+
+    pub(super) fn len(&self, c: usize) -> usize {
+        self.dims[c].iter().product()
+    }
+
+    pub(super) fn cells(&self) -> usize {
+        self.n.iter().product()
+    }
+
+    /// Continuous node coordinate of `x` for component c (node i sits at 0, 1, ...).
+    pub(super) fn node_coord(&self, c: usize, x: [f64; 3]) -> [f64; 3] {
+        let mut g = [0.0; 3];
+        for d in 0..3 {
+            let off = if d == c { 0.0 } else { 0.5 };
+            g[d] = (x[d] - self.origin[d]) / self.h - off;
+        }
+        g
+    }
+
+    pub(super) fn node_pos(&self, c: usize, i: [usize; 3]) -> [f64; 3] {
+        let mut x = [0.0; 3];
+        for d in 0..3 {
+            let off = if d == c { 0.0 } else { 0.5 };
+            x[d] = self.origin[d] + self.h * (i[d] as f64 + off);
+        }
+        x
+    }
+
+    pub(super) fn strides(&self, c: usize) -> [usize; 3] {
+        let d = self.dims[c];
+        [1, d[0], d[0] * d[1]]
+    }
+
+    pub(super) fn cell_strides(&self) -> [usize; 3] {
+        [1, self.n[0], self.n[0] * self.n[1]]
+    }
+}
+
+/// The 8 node values a trilinear sample of component `c` at `x` blends
+/// (x fastest, then y, then z) and the weights along each axis, clamped to
+/// the component's nodes (points outside the box take the nearest boundary
+/// value).
+#[inline(always)]
+pub(super) fn stencil(g: &Grid, data: &[f64], c: usize, x: [f64; 3]) -> ([f64; 8], [f64; 3]) {
+    let gc = g.node_coord(c, x);
+    let mut i0 = [0usize; 3];
+    let mut i1 = [0usize; 3];
+    let mut t = [0.0; 3];
+    for d in 0..3 {
+        let m = g.dims[c][d];
+        if m > 1 {
+            let q = gc[d].clamp(0.0, (m - 1) as f64);
+            let f = q.floor().min((m - 2) as f64);
+            // A NaN coordinate casts to 0 and propagates through `t`: the step
+            // then reports non-finite values instead of indexing out of range.
+            i0[d] = f as usize;
+            i1[d] = i0[d] + 1;
+            t[d] = q - f;
+        }
+    }
+    let s = g.strides(c);
+    let at = |i: usize, j: usize, k: usize| data[i * s[0] + j * s[1] + k * s[2]];
+    let v = [
+        at(i0[0], i0[1], i0[2]),
+        at(i1[0], i0[1], i0[2]),
+        at(i0[0], i1[1], i0[2]),
+        at(i1[0], i1[1], i0[2]),
+        at(i0[0], i0[1], i1[2]),
+        at(i1[0], i0[1], i1[2]),
+        at(i0[0], i1[1], i1[2]),
+        at(i1[0], i1[1], i1[2]),
+    ];
+    (v, t)
+}
+
+/// The trilinear blend of a `stencil`.
+#[inline(always)]
+pub(super) fn blend(v: &[f64; 8], t: &[f64; 3]) -> f64 {
+    let lerp = |a: f64, b: f64, t: f64| a + t * (b - a);
+    let c00 = lerp(v[0], v[1], t[0]);
+    let c10 = lerp(v[2], v[3], t[0]);
+    let c01 = lerp(v[4], v[5], t[0]);
+    let c11 = lerp(v[6], v[7], t[0]);
+    lerp(lerp(c00, c10, t[1]), lerp(c01, c11, t[1]), t[2])
+}
+
+/// Trilinear sample of component `c` at `x`, clamped to the component's nodes.
+pub(super) fn sample(g: &Grid, data: &[f64], c: usize, x: [f64; 3]) -> f64 {
+    let (v, t) = stencil(g, data, c, x);
+    blend(&v, &t)
+}
+
+/// As [`sample`], also returning the smallest and largest of the 8 node
+/// values the trilinear sample blends (the MacCormack limiter's bounds).
+pub(super) fn sample_range(g: &Grid, data: &[f64], c: usize, x: [f64; 3]) -> (f64, f64, f64) {
+    let (v, t) = stencil(g, data, c, x);
+    let lo = v.iter().fold(f64::INFINITY, |m, &x| m.min(x));
+    let hi = v.iter().fold(f64::NEG_INFINITY, |m, &x| m.max(x));
+    (blend(&v, &t), lo, hi)
+}
+
+/// Foot of the characteristic through `x` after `dt` back in time (RK2
+/// midpoint) in the velocity field `vel`; a negative `dt` traces forward.
+pub(super) fn trace_back(g: &Grid, vel: &[Vec<f64>; 3], x: [f64; 3], dt: f64) -> [f64; 3] {
+    let u1 = velocity_at(g, vel, x);
+    let xm = [
+        x[0] - 0.5 * dt * u1[0],
+        x[1] - 0.5 * dt * u1[1],
+        x[2] - 0.5 * dt * u1[2],
+    ];
+    let u2 = velocity_at(g, vel, xm);
+    [x[0] - dt * u2[0], x[1] - dt * u2[1], x[2] - dt * u2[2]]
+}
+
+pub(super) fn velocity_at(g: &Grid, vel: &[Vec<f64>; 3], x: [f64; 3]) -> [f64; 3] {
+    [
+        sample(g, &vel[0], 0, x),
+        sample(g, &vel[1], 1, x),
+        sample(g, &vel[2], 2, x),
+    ]
+}
+
+pub(super) fn sample_cells(g: &Grid, data: &[f64], x: [f64; 3]) -> f64 {
+    // Cell centres are offset by half a cell on every axis.
+    let mut i0 = [0usize; 3];
+    let mut i1 = [0usize; 3];
+    let mut t = [0.0; 3];
+    for d in 0..3 {
+        let m = g.n[d];
+        if m > 1 {
+            let q = ((x[d] - g.origin[d]) / g.h - 0.5).clamp(0.0, (m - 1) as f64);
+            let f = q.floor().min((m - 2) as f64);
+            i0[d] = f as usize;
+            i1[d] = i0[d] + 1;
+            t[d] = q - f;
+        }
+    }
+    let s = g.cell_strides();
+    let at = |i: usize, j: usize, k: usize| data[i * s[0] + j * s[1] + k * s[2]];
+    let lerp = |a: f64, b: f64, t: f64| a + t * (b - a);
+    let c00 = lerp(at(i0[0], i0[1], i0[2]), at(i1[0], i0[1], i0[2]), t[0]);
+    let c10 = lerp(at(i0[0], i1[1], i0[2]), at(i1[0], i1[1], i0[2]), t[0]);
+    let c01 = lerp(at(i0[0], i0[1], i1[2]), at(i1[0], i0[1], i1[2]), t[0]);
+    let c11 = lerp(at(i0[0], i1[1], i1[2]), at(i1[0], i1[1], i1[2]), t[0]);
+    lerp(lerp(c00, c10, t[1]), lerp(c01, c11, t[1]), t[2])
+}
+
+pub(super) fn cell_div(g: &Grid, vel: &[Vec<f64>; 3], ix: [usize; 3]) -> f64 {
+    let mut div = 0.0;
+    for c in 0..3 {
+        let s = g.strides(c);
+        let lo = ix[0] * s[0] + ix[1] * s[1] + ix[2] * s[2];
+        div += vel[c][lo + s[c]] - vel[c][lo];
+    }
+    div / g.h
+}
+
+pub(super) fn divergence(g: &Grid, vel: &[Vec<f64>; 3], out: &mut [f64]) {
+    let n = g.n;
+    let cs = g.cell_strides();
+    out[..g.cells()]
+        .par_chunks_mut(cs[2])
+        .enumerate()
+        .for_each(|(k, slab)| {
+            for j in 0..n[1] {
+                for i in 0..n[0] {
+                    slab[i + j * cs[1]] = cell_div(g, vel, [i, j, k]);
+                }
+            }
+        });
+}
