@@ -1,17 +1,20 @@
-//! Cost per fluid step at 32³, 64³ and 96³ cells (issue 7): a 3.2 m wind
+//! Cost per fluid step at 32³, 64³ and 96³ cells (issues 7, 14): a 3.2 m wind
 //! tunnel blowing 5 m/s past the rigidly held cross canopy (1.27 m, so the
 //! pressure solve has real work every step), with and without the immersed
 //! boundary exchange. Plain timing (`harness = false`): a few steps per size
-//! after warm-up, median wall time; the fabric sub-step count is that of the
+//! after warm-up, median wall time, with the transform pressure solve
+//! (`fft`, the default) and the CG reference (`pcg`) side by side, split
+//! into advection, viscosity, exchange and pressure; the fabric sub-step count is that of the
 //! cross parachute (k = 5000, m = 0.1, RK4 at ωΔt = 0.1) inside one fluid
 //! step at that grid's CFL step. Then the wall time of one simulated second
 //! of `scenes/parachute_cross.json` (coupled, as `drape run` steps it;
-//! `DRAPE_BENCH_CHUTE_S=0.2` shortens it and extrapolates).
+//! `DRAPE_BENCH_CHUTE_S=0.2` shortens it and extrapolates), once per pressure
+//! solver, with the coupling's own split of the wall time.
 //! Run: `cargo bench --bench fluid`; `DRAPE_BENCH_SIZES=32,64` limits the sizes.
 
 use drape::fluid::canopy::CrossCanopy;
 use drape::fluid::ib::{IbCoupler, IbParams, Surface, lumped_areas};
-use drape::fluid::{Fluid, FluidParams};
+use drape::fluid::{Fluid, FluidParams, PressureSolver};
 use drape::run::session::Session;
 use std::time::Instant;
 
@@ -39,88 +42,128 @@ fn main() {
     let fabric_dt = Session::new(scene.clone()).world.params.dt;
     println!("fabric dt {fabric_dt:.4e} s (cross parachute, RK4, ωΔt = 0.1)");
     println!(
-        "cells | h (m) | ms/step fluid | ms exchange | pressure CG iters | viscous CG iters | fabric sub-steps"
+        "cells | solver | h (m) | ms/step fluid | ms advection | ms viscosity | ms pressure | ms exchange | pressure CG iters | viscous CG iters | fabric sub-steps | fluid step pcg/fft"
     );
     for &c in &sizes {
-        let params = FluidParams {
-            cells: [c, c, c],
-            cell_size: 3.2 / c as f64,
-            ..FluidParams::default()
-        };
-        let mut fluid = Fluid::new(params).expect("fluid");
-        let mut ib = IbCoupler::new(IbParams::default()).expect("ib");
-        let mut vel = vec![0.0; 3 * n];
-        let mut impulse = vec![0.0; 3 * n];
-        let mut jump = vec![0.0; n];
-        let steps = match c {
-            0..=40 => 8,
-            41..=70 => 4,
-            _ => 3,
-        };
-        let (mut fluid_ms, mut ib_ms, mut p_iters, mut v_iters) = (vec![], vec![], 0, 0);
-        for s in 0..steps + 2 {
-            let dt = fluid.stable_dt();
-            let t0 = Instant::now();
-            let vi = fluid.advance_momentum(dt).expect("dt");
-            let t1 = Instant::now();
-            let surf = Surface {
-                positions: &pos,
-                velocities: &mut vel,
-                inv_mass: &inv_mass,
-                normals: &normals,
-                areas: &areas,
-                verts: &verts,
+        let mut pcg_ms = 0.0;
+        for solver in [PressureSolver::Pcg, PressureSolver::Fft] {
+            let params = FluidParams {
+                cells: [c, c, c],
+                cell_size: 3.2 / c as f64,
+                pressure_solver: solver,
+                ..FluidParams::default()
             };
-            ib.exchange(&mut fluid, dt, surf, &mut impulse, &mut jump)
-                .expect("exchange");
-            vel.fill(0.0);
-            let t2 = Instant::now();
-            let r = fluid.project(dt).expect("dt");
-            let t3 = Instant::now();
-            if s >= 2 {
-                fluid_ms.push(((t1 - t0) + (t3 - t2)).as_secs_f64() * 1e3);
-                ib_ms.push((t2 - t1).as_secs_f64() * 1e3);
-                p_iters += r.pressure_iters;
-                v_iters += vi;
+            let mut fluid = Fluid::new(params).expect("fluid");
+            let mut ib = IbCoupler::new(IbParams::default()).expect("ib");
+            let mut vel = vec![0.0; 3 * n];
+            let mut impulse = vec![0.0; 3 * n];
+            let mut jump = vec![0.0; n];
+            let steps = match c {
+                0..=40 => 8,
+                41..=70 => 4,
+                _ => 3,
+            };
+            let mut ms: [Vec<f64>; 5] = Default::default();
+            let (mut p_iters, mut v_iters) = (0, 0);
+            for s in 0..steps + 2 {
+                let dt = fluid.stable_dt();
+                let t0 = Instant::now();
+                let vi = fluid.advance_momentum(dt).expect("dt");
+                let t1 = Instant::now();
+                let surf = Surface {
+                    positions: &pos,
+                    velocities: &mut vel,
+                    inv_mass: &inv_mass,
+                    normals: &normals,
+                    areas: &areas,
+                    verts: &verts,
+                };
+                ib.exchange(&mut fluid, dt, surf, &mut impulse, &mut jump)
+                    .expect("exchange");
+                vel.fill(0.0);
+                let t2 = Instant::now();
+                let r = fluid.project(dt).expect("dt");
+                let t3 = Instant::now();
+                if s >= 2 {
+                    let [adv, visc] = fluid.momentum_wall_s();
+                    // The projection less the solve: divergence, gradient, checks.
+                    let rest = (t3 - t2).as_secs_f64() - r.pressure_wall_s;
+                    ms[0].push(((t1 - t0) + (t3 - t2)).as_secs_f64() * 1e3);
+                    ms[1].push(adv * 1e3);
+                    ms[2].push(visc * 1e3);
+                    ms[3].push((r.pressure_wall_s + rest) * 1e3);
+                    ms[4].push((t2 - t1).as_secs_f64() * 1e3);
+                    p_iters += r.pressure_iters;
+                    v_iters += vi;
+                }
             }
+            let median = |v: &mut Vec<f64>| {
+                v.sort_by(f64::total_cmp);
+                v[v.len() / 2]
+            };
+            let m: Vec<f64> = ms.iter_mut().map(median).collect();
+            if solver == PressureSolver::Pcg {
+                pcg_ms = m[0];
+            }
+            // 5 m/s here; the sub-step count scales with the CFL step h / U.
+            let n_sub = (fluid.stable_dt() / fabric_dt).floor().max(1.0);
+            let name = if solver == PressureSolver::Pcg {
+                "pcg"
+            } else {
+                "fft"
+            };
+            println!(
+                "{c}³ | {name} | {:.4} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.0} | {:.0} | {n_sub:.0} | {:.2}",
+                3.2 / c as f64,
+                m[0],
+                m[1],
+                m[2],
+                m[3],
+                m[4],
+                p_iters as f64 / steps as f64,
+                v_iters as f64 / steps as f64,
+                pcg_ms / m[0]
+            );
         }
-        let median = |v: &mut Vec<f64>| {
-            v.sort_by(f64::total_cmp);
-            v[v.len() / 2]
-        };
-        // 5 m/s here; the sub-step count scales with the CFL step h / U.
-        let n_sub = (fluid.stable_dt() / fabric_dt).floor().max(1.0);
-        println!(
-            "{c}³ | {:.4} | {:.1} | {:.1} | {:.0} | {:.0} | {n_sub:.0}",
-            3.2 / c as f64,
-            median(&mut fluid_ms),
-            median(&mut ib_ms),
-            p_iters as f64 / steps as f64,
-            v_iters as f64 / steps as f64
-        );
     }
     // One simulated second of the coupled cross parachute, as shipped.
     let sim_s: f64 = std::env::var("DRAPE_BENCH_CHUTE_S")
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(1.0);
-    let mut s = Session::new(scene);
-    let steps = (sim_s / s.world.params.dt).round() as u64;
-    let t0 = Instant::now();
-    let rep = s.step_n(steps);
-    let wall = t0.elapsed().as_secs_f64();
-    let cp = s.coupling.as_ref().expect("fluid");
-    println!(
-        "parachute_cross ({:?} cells, {} m/s): {:.3} s simulated in {:.1} s wall = {:.1} s wall per simulated s; {} fluid steps, {} fabric steps ({:.1} per fluid step), fluid+exchange {:.1} s, stable {}",
-        cp.fluid.cells(),
-        cp.stream_speed(),
-        s.world.state.t,
-        wall,
-        wall / s.world.state.t,
-        cp.totals.fluid_steps,
-        rep.steps,
-        rep.steps as f64 / cp.totals.fluid_steps.max(1) as f64,
-        cp.totals.fluid_wall_s,
-        rep.stable
-    );
+    let mut pcg_wall = 0.0;
+    for (name, solver) in [("pcg", PressureSolver::Pcg), ("fft", PressureSolver::Fft)] {
+        let mut sc = scene.clone();
+        if let Some(f) = sc.fluid.as_mut() {
+            f.params.pressure_solver = solver;
+        }
+        let mut s = Session::new(sc);
+        let steps = (sim_s / s.world.params.dt).round() as u64;
+        let t0 = Instant::now();
+        let rep = s.step_n(steps);
+        let wall = t0.elapsed().as_secs_f64();
+        let cp = s.coupling.as_ref().expect("fluid");
+        let t = &cp.totals;
+        if solver == PressureSolver::Pcg {
+            pcg_wall = wall / s.world.state.t;
+        }
+        println!(
+            "parachute_cross {name} ({:?} cells, {} m/s): {:.3} s simulated in {:.1} s wall = {:.1} s wall per simulated s (pcg/this {:.2}); {} fluid steps, {} fabric steps ({:.1} per fluid step); split s: advection {:.2}, viscosity {:.2}, pressure {:.2}, exchange {:.2}, fabric sub-steps {:.2}; stable {}",
+            cp.fluid.cells(),
+            cp.stream_speed(),
+            s.world.state.t,
+            wall,
+            wall / s.world.state.t,
+            pcg_wall / (wall / s.world.state.t),
+            t.fluid_steps,
+            rep.steps,
+            rep.steps as f64 / t.fluid_steps.max(1) as f64,
+            t.advection_wall_s,
+            t.viscosity_wall_s,
+            t.pressure_wall_s,
+            t.exchange_wall_s,
+            t.fabric_wall_s,
+            rep.stable
+        );
+    }
 }

@@ -96,6 +96,16 @@ pub struct FluidStepReport {
     /// last fluid step (included in `impulse_on_points` with a minus sign
     /// and in `fluid_momentum_change`), N·s.
     pub added_mass_impulse: [f64; 3],
+    /// Where the wall time of this step went, s: advection (with the old
+    /// pressure gradient), implicit viscosity, the pressure solves of all
+    /// rounds, the exchange (stencils, sweeps, normals, areas and the
+    /// fabric's share), and the fabric sub-steps since the previous fluid
+    /// step (everything the caller did between the two fluid steps).
+    pub advection_wall_s: f64,
+    pub viscosity_wall_s: f64,
+    pub pressure_wall_s: f64,
+    pub exchange_wall_s: f64,
+    pub fabric_wall_s: f64,
 }
 
 /// Running totals over the whole run.
@@ -117,6 +127,14 @@ pub struct CouplingTotals {
     pub pressure_iters: u64,
     /// Wall time spent in the fluid and the exchange, s.
     pub fluid_wall_s: f64,
+    /// The split of the wall time, summed over the steps
+    /// ([`FluidStepReport::advection_wall_s`] ...), s. `fabric_wall_s` is
+    /// the time between fluid steps (the fabric sub-steps).
+    pub advection_wall_s: f64,
+    pub viscosity_wall_s: f64,
+    pub pressure_wall_s: f64,
+    pub exchange_wall_s: f64,
+    pub fabric_wall_s: f64,
 }
 
 /// The fluid, the coupler and their scratch, owned by the session.
@@ -145,6 +163,8 @@ pub struct Coupling {
     pub frame_velocity: [f64; 3],
     /// Fabric steps left before the next fluid step.
     sub_left: u64,
+    /// When the last fluid step ended (the fabric sub-steps' clock).
+    last_end: Option<std::time::Instant>,
     pub last: FluidStepReport,
     pub totals: CouplingTotals,
 }
@@ -169,6 +189,7 @@ impl Coupling {
             bank: vec![0.0; 3 * n_verts],
             frame_velocity: [0.0; 3],
             sub_left: 0,
+            last_end: None,
             last: FluidStepReport::default(),
             totals: CouplingTotals::default(),
         })
@@ -178,6 +199,7 @@ impl Coupling {
     pub fn reset(&mut self) -> Result<(), FluidError> {
         self.fluid = Fluid::new(self.spec.params.clone())?;
         self.sub_left = 0;
+        self.last_end = None;
         self.last = FluidStepReport::default();
         self.totals = CouplingTotals::default();
         self.jump.fill(0.0);
@@ -297,12 +319,14 @@ impl Coupling {
         let mut rep = FluidStepReport {
             dt_fluid: dt_f,
             substeps: n_sub,
+            fabric_wall_s: self.last_end.map_or(0.0, |e| (t0 - e).as_secs_f64()),
             ..Default::default()
         };
         // dt_f > 0 and finite (Δt is validated), so these cannot fail.
         let Ok(_viscous) = self.fluid.advance_momentum(dt_f) else {
             return self.stop(world);
         };
+        [rep.advection_wall_s, rep.viscosity_wall_s] = self.fluid.momentum_wall_s();
         if self.spec.added_mass > 0.0 {
             self.spread_bank(world, &mut rep);
         }
@@ -319,7 +343,12 @@ impl Coupling {
         }
         rep.div_ratio = div_ratio;
         self.sub_left = n_sub;
+        let end = std::time::Instant::now();
+        rep.exchange_wall_s =
+            ((end - t0).as_secs_f64() - rep.advection_wall_s - rep.viscosity_wall_s - rep.pressure_wall_s)
+                .max(0.0);
         self.book_totals(&rep, div_ratio, t0);
+        self.last_end = Some(end);
         self.last = rep;
         true
     }
@@ -401,6 +430,7 @@ impl Coupling {
             if !fr.pressure_converged {
                 self.totals.unconverged += 1;
             }
+            rep.pressure_wall_s += fr.pressure_wall_s;
             rep.fluid = fr;
         }
         Some(div_ratio)
@@ -475,6 +505,11 @@ impl Coupling {
         });
         t.max_div_ratio = t.max_div_ratio.max(div_ratio);
         t.fluid_wall_s += t0.elapsed().as_secs_f64();
+        t.advection_wall_s += rep.advection_wall_s;
+        t.viscosity_wall_s += rep.viscosity_wall_s;
+        t.pressure_wall_s += rep.pressure_wall_s;
+        t.exchange_wall_s += rep.exchange_wall_s;
+        t.fabric_wall_s += rep.fabric_wall_s;
     }
 
     fn stop(&mut self, world: &mut World) -> bool {

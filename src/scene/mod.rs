@@ -188,6 +188,10 @@ pub struct FluidFile {
     /// Courant number of the fluid step (default 1).
     #[serde(default)]
     pub cfl: Option<f64>,
+    /// Pressure solve: `"fft"` (default, exact by fast transforms) or
+    /// `"pcg"` (Jacobi-preconditioned CG to `pressure_tol`, the reference).
+    #[serde(default)]
+    pub pressure: Option<String>,
     #[serde(default)]
     pub pressure_tol: Option<f64>,
     #[serde(default)]
@@ -1649,6 +1653,16 @@ fn validate_fluid(
         faces,
         initial_velocity,
         cfl: f.cfl.unwrap_or(d.cfl),
+        pressure_solver: match f.pressure.as_deref() {
+            None | Some("fft") => crate::fluid::PressureSolver::Fft,
+            Some("pcg") => crate::fluid::PressureSolver::Pcg,
+            Some(s) => {
+                return Err(ctx.err(
+                    "fluid.pressure",
+                    format!("expected \"fft\" or \"pcg\", got \"{s}\""),
+                ));
+            }
+        },
         pressure_tol: f.pressure_tol.unwrap_or(d.pressure_tol),
         viscous_tol: f.viscous_tol.unwrap_or(d.viscous_tol),
         max_cg_iters: match f.max_cg_iters {

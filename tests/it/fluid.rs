@@ -3,8 +3,8 @@
 use drape::fluid::canopy::{CircularCanopy, CrossCanopy, Parachute};
 use drape::fluid::ib::{IbCoupler, IbParams, Surface, lumped_areas};
 use drape::fluid::{
-    Advection, Boundary, DeltaKernel, FACE_NAMES, Fluid, FluidParams, ViscosityScheme, X_LO, Y_HI, Y_LO,
-    Z_HI, Z_LO,
+    Advection, Boundary, DeltaKernel, FACE_NAMES, Fluid, FluidParams, PressureSolver, ViscosityScheme, X_LO,
+    Y_HI, Y_LO, Z_HI, Z_LO,
 };
 use drape::sim::mesh::{self, Adjacency, Mesh};
 
@@ -236,6 +236,102 @@ fn projected_velocity_is_divergence_free_at_every_step() {
             );
         }
     }
+}
+
+/// Every face-condition combination the scene format accepts (each face
+/// wall, slip, inflow or outflow; an inflow needs an outflow): the transform
+/// solve and the CG reference project the same random field to the same
+/// velocity, and the transform leaves no more divergence than CG.
+#[test]
+fn fft_and_pcg_project_alike_on_every_face_combination() {
+    let kinds = 4usize;
+    let mut rng = Lcg(7);
+    let mut checked = 0;
+    for cells in [[6, 5, 4], [1, 3, 2]] {
+        for code in 0..kinds.pow(6) {
+            let mut faces = [Boundary::Wall; 6];
+            for (f, face) in faces.iter_mut().enumerate() {
+                *face = match code / kinds.pow(f as u32) % kinds {
+                    0 => Boundary::Wall,
+                    1 => Boundary::Slip,
+                    2 => Boundary::Inflow([0.3 * f as f64 - 0.5, 0.2, 0.7 - 0.1 * f as f64]),
+                    _ => Boundary::Outflow,
+                };
+            }
+            let params = FluidParams {
+                cells,
+                cell_size: 0.1,
+                origin: [0.0; 3],
+                faces,
+                initial_velocity: [0.0; 3],
+                pressure_tol: 1e-12,
+                max_cg_iters: 5000,
+                ..FluidParams::default()
+            };
+            if params.validate().is_err() {
+                continue;
+            }
+            let field: Vec<[f64; 3]> = (0..64).map(|_| [rng.next(), rng.next(), rng.next()]).collect();
+            let start = |c: usize, x: [f64; 3]| {
+                let i = ((x[0] * 37.0 + x[1] * 53.0 + x[2] * 71.0) * 10.0) as usize % field.len();
+                field[i][c] - 0.5
+            };
+            let mut fft = Fluid::new(FluidParams {
+                pressure_solver: PressureSolver::Fft,
+                ..params.clone()
+            })
+            .unwrap();
+            let mut pcg = Fluid::new(FluidParams {
+                pressure_solver: PressureSolver::Pcg,
+                ..params
+            })
+            .unwrap();
+            fft.set_velocity(start);
+            pcg.set_velocity(start);
+            let rf = fft.project(0.01).unwrap();
+            let rp = pcg.project(0.01).unwrap();
+            assert!(rp.pressure_converged, "{faces:?} {cells:?}: {rp:?}");
+            assert!(rf.pressure_converged && !rf.non_finite, "{faces:?}: {rf:?}");
+            assert_eq!(rf.div_before, rp.div_before, "{faces:?}");
+            assert!(
+                rf.div_after <= rp.div_after.max(1e-13 * rp.div_before),
+                "{faces:?} {cells:?}: divergence fft {:e} > pcg {:e}",
+                rf.div_after,
+                rp.div_after
+            );
+            let mut diff = 0.0f64;
+            for c in 0..3 {
+                for (a, b) in fft.velocity(c).iter().zip(pcg.velocity(c)) {
+                    diff = diff.max((a - b).abs());
+                }
+            }
+            // CG stops at max|div| <= 1e-12 max|div*|; on these few cells
+            // that bounds the velocity error well below 1e-9 m/s.
+            assert!(diff < 1e-9, "{faces:?} {cells:?}: velocities differ by {diff:e}");
+            checked += 1;
+        }
+    }
+    // 4^6 combinations minus those with an inflow and no outflow, per grid.
+    let per_grid = 4usize.pow(6) - (3usize.pow(6) - 2usize.pow(6));
+    assert_eq!(checked, 2 * per_grid);
+}
+
+/// The scene's `fluid.pressure` selects the solver; a bad value is named.
+#[test]
+fn scene_fluid_pressure_is_parsed_and_checked() {
+    let solver = |s: drape::scene::Scene| s.fluid.unwrap().params.pressure_solver;
+    assert_eq!(solver(held_disk_scene("").unwrap()), PressureSolver::Fft);
+    assert_eq!(
+        solver(held_disk_scene(r#", "pressure": "fft""#).unwrap()),
+        PressureSolver::Fft
+    );
+    assert_eq!(
+        solver(held_disk_scene(r#", "pressure": "pcg""#).unwrap()),
+        PressureSolver::Pcg
+    );
+    let e = held_disk_scene(r#", "pressure": "multigrid""#).unwrap_err();
+    assert_eq!(e.field, "fluid.pressure");
+    assert!(e.reason.contains("multigrid"), "{e}");
 }
 
 #[test]

@@ -16,8 +16,10 @@
 //!    (backward Euler, solved by Jacobi-preconditioned CG);
 //! 2. immersed-boundary impulses may be added here (see `ib`), so the
 //!    projection also removes the divergence they create;
-//! 3. [`Fluid::project`]: solve `∇²φ = ∇·u*` by Jacobi-preconditioned CG
-//!    until `max |∇·u| ≤ pressure_tol · max |∇·u*|`, then `u = u* − ∇φ`,
+//! 3. [`Fluid::project`]: solve `∇²φ = ∇·u*`, by default exactly with fast
+//!    transforms ([`PressureSolver::Fft`], `spectral`), or by
+//!    Jacobi-preconditioned CG ([`PressureSolver::Pcg`]) until
+//!    `max |∇·u| ≤ pressure_tol · max |∇·u*|`; then `u = u* − ∇φ`,
 //!    `p += ρ φ / dt`. The momentum step already applied the previous
 //!    pressure (incremental projection, Goda 1979), so φ is only the change
 //!    and the steady state does not depend on dt. The CG residual *is* `−h² ∇·u` of the projected field,
@@ -47,6 +49,7 @@ mod grid;
 mod krylov;
 mod params;
 mod pressure;
+mod spectral;
 mod viscosity;
 
 pub use delta::{DeltaStencil, peskin4, roma3};
@@ -93,6 +96,11 @@ pub struct Fluid {
     rhs: Vec<f64>,
     delta: Vec<f64>,
     krylov: Krylov,
+    /// Wall time of the last `advance_momentum`: advection (with the old
+    /// pressure's gradient) and viscosity, s.
+    momentum_wall_s: [f64; 2],
+    /// The transform solver (`PressureSolver::Fft`), else `None`.
+    spectral: Option<spectral::Spectral>,
     time: f64,
 }
 
@@ -210,6 +218,9 @@ impl Fluid {
                 q: vec![0.0; max_len],
                 partials: vec![0.0; n_chunks(max_len)],
             },
+            momentum_wall_s: [0.0; 2],
+            spectral: (params.pressure_solver == PressureSolver::Fft)
+                .then(|| spectral::Spectral::new(g.n, &params.faces)),
             time: 0.0,
             params,
         };
@@ -350,6 +361,12 @@ impl Fluid {
         dt
     }
 
+    /// Wall time of the last [`Fluid::advance_momentum`], s: advection
+    /// (with the old pressure gradient) and viscosity.
+    pub fn momentum_wall_s(&self) -> [f64; 2] {
+        self.momentum_wall_s
+    }
+
     /// Largest velocity component magnitude, m/s.
     pub fn max_speed(&self) -> f64 {
         self.vel.iter().map(|v| par_max_abs(v)).fold(0.0, f64::max)
@@ -392,6 +409,7 @@ impl Fluid {
     /// [`Fluid::project`].
     pub fn advance_momentum(&mut self, dt: f64) -> Result<usize, FluidError> {
         check_dt(dt)?;
+        let t0 = std::time::Instant::now();
         self.apply_boundary_values();
         self.advect(dt);
         // Incremental pressure correction: start from the last pressure, so
@@ -400,7 +418,9 @@ impl Fluid {
         // gradient near no-slip walls) and immersed plates leak each step.
         let scale = dt / (self.params.density * self.g.h);
         sub_grad(&self.g, &self.fixed, &mut self.vel, &self.pressure, scale);
+        let t1 = std::time::Instant::now();
         let iters = self.diffuse(dt);
+        self.momentum_wall_s = [(t1 - t0).as_secs_f64(), t1.elapsed().as_secs_f64()];
         Ok(iters)
     }
 

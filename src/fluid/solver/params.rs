@@ -52,6 +52,18 @@ pub enum Advection {
     MacCormack,
 }
 
+/// How the pressure Poisson equation is solved.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PressureSolver {
+    /// Exact, by fast cosine/sine transforms along x and y and a
+    /// tridiagonal solve along z (`spectral`): O(N log N) whatever the grid.
+    Fft,
+    /// Jacobi-preconditioned conjugate gradients to `pressure_tol`, warm
+    /// started from the last step (the reference the transform solve is
+    /// checked against).
+    Pcg,
+}
+
 /// Smoothed delta kernel of the immersed-boundary stencils.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DeltaKernel {
@@ -97,7 +109,9 @@ pub struct FluidParams {
     /// Courant number used by [`Fluid::stable_dt`]. Default 1.0
     /// (semi-Lagrangian advection is stable beyond 1; accuracy drops).
     pub cfl: f64,
-    /// Pressure solve stops when `max|∇·u| ≤ pressure_tol · max|∇·u*|`.
+    /// Default `Fft`.
+    pub pressure_solver: PressureSolver,
+    /// Pressure solve (`Pcg`) stops when `max|∇·u| ≤ pressure_tol · max|∇·u*|`.
     /// Default 1e-6.
     pub pressure_tol: f64,
     /// Implicit viscosity stops when the residual's max norm is below
@@ -118,6 +132,7 @@ impl Default for FluidParams {
             kinematic_viscosity: 1.516e-5,
             viscosity_scheme: ViscosityScheme::Implicit,
             advection: Advection::MacCormack,
+            pressure_solver: PressureSolver::Fft,
             faces: [
                 Boundary::Slip,
                 Boundary::Slip,
@@ -240,9 +255,10 @@ impl FluidParams {
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct FluidReport {
     pub dt: f64,
-    /// CG iterations of the pressure solve.
+    /// CG iterations of the pressure solve (0 with the transform solve).
     pub pressure_iters: usize,
-    /// Whether the pressure solve reached its tolerance.
+    /// Whether the pressure solve reached its tolerance (the transform
+    /// solve is direct: true unless the data is not finite).
     pub pressure_converged: bool,
     /// `max|∇·u*|` before projection, 1/s.
     pub div_before: f64,
@@ -256,6 +272,8 @@ pub struct FluidReport {
     pub max_speed: f64,
     /// A velocity or pressure became NaN or infinite.
     pub non_finite: bool,
+    /// Wall time of the pressure solve (transforms or CG), s.
+    pub pressure_wall_s: f64,
 }
 
 pub(super) fn check_dt(dt: f64) -> Result<(), FluidError> {

@@ -4,7 +4,7 @@
 use rayon::prelude::*;
 
 use super::grid::{Grid, divergence};
-use super::krylov::{par_max_abs, pcg};
+use super::krylov::{CgOutcome, par_max_abs, pcg};
 use super::{Fluid, FluidError, FluidReport, check_dt};
 
 impl Fluid {
@@ -38,23 +38,38 @@ impl Fluid {
             let mean = rhs.iter().sum::<f64>() / ncell as f64;
             rhs.iter_mut().for_each(|b| *b -= mean);
         }
-        let tol = self.params.pressure_tol * div_before * h2;
-        let diag = &self.pres_diag;
-        let apply = |x: &[f64], out: &mut [f64]| apply_pressure(&g, diag, x, out);
-        let precond = |r: &[f64], z: &mut [f64]| {
-            z.par_iter_mut()
-                .zip(r.par_iter().zip(diag.par_iter()))
-                .for_each(|(z, (r, d))| *z = if *d > 0.0 { r / d } else { 0.0 });
+        let t0 = std::time::Instant::now();
+        let out = match &mut self.spectral {
+            Some(spectral) => {
+                // Direct: φ = A⁻¹ b (no warm start, no tolerance).
+                self.phi.copy_from_slice(rhs);
+                spectral.solve(&mut self.phi);
+                CgOutcome {
+                    iters: 0,
+                    converged: true,
+                }
+            }
+            None => {
+                let tol = self.params.pressure_tol * div_before * h2;
+                let diag = &self.pres_diag;
+                let apply = |x: &[f64], out: &mut [f64]| apply_pressure(&g, diag, x, out);
+                let precond = |r: &[f64], z: &mut [f64]| {
+                    z.par_iter_mut()
+                        .zip(r.par_iter().zip(diag.par_iter()))
+                        .for_each(|(z, (r, d))| *z = if *d > 0.0 { r / d } else { 0.0 });
+                };
+                pcg(
+                    &mut self.krylov,
+                    &apply,
+                    &precond,
+                    rhs,
+                    &mut self.phi,
+                    tol,
+                    self.params.max_cg_iters,
+                )
+            }
         };
-        let out = pcg(
-            &mut self.krylov,
-            &apply,
-            &precond,
-            rhs,
-            &mut self.phi,
-            tol,
-            self.params.max_cg_iters,
-        );
+        let pressure_wall_s = t0.elapsed().as_secs_f64();
         sub_grad(&g, &self.fixed, &mut self.vel, &self.phi, 1.0 / h);
         let rho_dt = self.params.density / dt;
         self.pressure
@@ -72,13 +87,14 @@ impl Fluid {
         Ok(FluidReport {
             dt,
             pressure_iters: out.iters,
-            pressure_converged: out.converged,
+            pressure_converged: out.converged && !non_finite,
             div_before,
             div_after,
             div_tolerance: self.params.pressure_tol * div_before,
             viscous_iters: 0,
             max_speed,
             non_finite,
+            pressure_wall_s,
         })
     }
 }
