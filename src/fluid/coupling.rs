@@ -96,6 +96,16 @@ pub struct FluidStepReport {
     /// last fluid step (included in `impulse_on_points` with a minus sign
     /// and in `fluid_momentum_change`), N·s.
     pub added_mass_impulse: [f64; 3],
+    /// Where the wall time of this step went, s: advection (with the old
+    /// pressure gradient), implicit viscosity, the pressure solves of all
+    /// rounds, the exchange (stencils, sweeps, normals, areas and the
+    /// fabric's share), and the fabric sub-steps since the previous fluid
+    /// step (everything the caller did between the two fluid steps).
+    pub advection_wall_s: f64,
+    pub viscosity_wall_s: f64,
+    pub pressure_wall_s: f64,
+    pub exchange_wall_s: f64,
+    pub fabric_wall_s: f64,
 }
 
 /// Running totals over the whole run.
@@ -117,6 +127,14 @@ pub struct CouplingTotals {
     pub pressure_iters: u64,
     /// Wall time spent in the fluid and the exchange, s.
     pub fluid_wall_s: f64,
+    /// The split of the wall time, summed over the steps
+    /// ([`FluidStepReport::advection_wall_s`] ...), s. `fabric_wall_s` is
+    /// the time between fluid steps (the fabric sub-steps).
+    pub advection_wall_s: f64,
+    pub viscosity_wall_s: f64,
+    pub pressure_wall_s: f64,
+    pub exchange_wall_s: f64,
+    pub fabric_wall_s: f64,
 }
 
 /// The fluid, the coupler and their scratch, owned by the session.
@@ -145,6 +163,8 @@ pub struct Coupling {
     pub frame_velocity: [f64; 3],
     /// Fabric steps left before the next fluid step.
     sub_left: u64,
+    /// When the last fluid step ended (the fabric sub-steps' clock).
+    last_end: Option<std::time::Instant>,
     pub last: FluidStepReport,
     pub totals: CouplingTotals,
 }
@@ -169,6 +189,7 @@ impl Coupling {
             bank: vec![0.0; 3 * n_verts],
             frame_velocity: [0.0; 3],
             sub_left: 0,
+            last_end: None,
             last: FluidStepReport::default(),
             totals: CouplingTotals::default(),
         })
@@ -178,6 +199,7 @@ impl Coupling {
     pub fn reset(&mut self) -> Result<(), FluidError> {
         self.fluid = Fluid::new(self.spec.params.clone())?;
         self.sub_left = 0;
+        self.last_end = None;
         self.last = FluidStepReport::default();
         self.totals = CouplingTotals::default();
         self.jump.fill(0.0);
@@ -297,19 +319,47 @@ impl Coupling {
         let mut rep = FluidStepReport {
             dt_fluid: dt_f,
             substeps: n_sub,
+            fabric_wall_s: self.last_end.map_or(0.0, |e| (t0 - e).as_secs_f64()),
             ..Default::default()
         };
         // dt_f > 0 and finite (Δt is validated), so these cannot fail.
         let Ok(_viscous) = self.fluid.advance_momentum(dt_f) else {
             return self.stop(world);
         };
+        [rep.advection_wall_s, rep.viscosity_wall_s] = self.fluid.momentum_wall_s();
         if self.spec.added_mass > 0.0 {
             self.spread_bank(world, &mut rep);
         }
+        self.prepare_surface(world);
+        let Some(div_ratio) = self.exchange_rounds(world, dt_f, &mut rep) else {
+            return self.stop(world);
+        };
+        self.give_fabric(world, dt_f, &mut rep);
+        if self.spec.added_mass > 0.0 {
+            self.arm_added_mass(world);
+        }
+        for c in 0..3 {
+            rep.force[c] = rep.impulse_on_points[c] / dt_f;
+        }
+        rep.div_ratio = div_ratio;
+        self.sub_left = n_sub;
+        let end = std::time::Instant::now();
+        rep.exchange_wall_s =
+            ((end - t0).as_secs_f64() - rep.advection_wall_s - rep.viscosity_wall_s - rep.pressure_wall_s)
+                .max(0.0);
+        self.book_totals(&rep, div_ratio, t0);
+        self.last_end = Some(end);
+        self.last = rep;
+        true
+    }
+
+    /// Normals, lumped areas and the fabric's total velocity (the
+    /// integrated part plus any field) of the coupled surface; zeroes the
+    /// step's impulse.
+    fn prepare_surface(&mut self, world: &World) {
         let x = &world.state.x;
         vertex_normals_into(&world.topo.mesh, x, &mut self.normals);
         ib::lumped_areas(&world.topo.mesh, x, &mut self.areas);
-        // The fabric's total velocity (the integrated part plus any field).
         self.vel.copy_from_slice(&world.state.w);
         if let Some(f) = &world.drive.field {
             for &v in &self.spec.coupled {
@@ -324,6 +374,12 @@ impl Coupling {
             let v = v as usize;
             self.impulse[3 * v..3 * v + 3].fill(0.0);
         }
+    }
+
+    /// The exchange–projection rounds of one fluid step. Returns the
+    /// largest `div_after / div_tolerance` over the rounds, or `None` when
+    /// the flow became non-finite.
+    fn exchange_rounds(&mut self, world: &World, dt_f: f64, rep: &mut FluidStepReport) -> Option<f64> {
         let mut div_ratio: f64 = 0.0;
         for round in 0..self.spec.rounds {
             let p0 = self.fluid.momentum();
@@ -335,15 +391,16 @@ impl Coupling {
                 areas: &self.areas,
                 verts: &self.spec.coupled,
             };
-            let Ok(ex) = self.ib.exchange(
-                &mut self.fluid,
-                dt_f,
-                surf,
-                &mut self.round_impulse,
-                &mut self.jump,
-            ) else {
-                return self.stop(world);
-            };
+            let ex = self
+                .ib
+                .exchange(
+                    &mut self.fluid,
+                    dt_f,
+                    surf,
+                    &mut self.round_impulse,
+                    &mut self.jump,
+                )
+                .ok()?;
             let p1 = self.fluid.momentum();
             for c in 0..3 {
                 rep.fluid_momentum_change[c] += p1[c] - p0[c];
@@ -361,11 +418,9 @@ impl Coupling {
             } else {
                 self.fluid.project_again(dt_f)
             };
-            let Ok(fr) = projected else {
-                return self.stop(world);
-            };
+            let fr = projected.ok()?;
             if fr.non_finite {
-                return self.stop(world);
+                return None;
             }
             if fr.div_tolerance > 0.0 {
                 div_ratio = div_ratio.max(fr.div_after / fr.div_tolerance);
@@ -375,9 +430,16 @@ impl Coupling {
             if !fr.pressure_converged {
                 self.totals.unconverged += 1;
             }
+            rep.pressure_wall_s += fr.pressure_wall_s;
             rep.fluid = fr;
         }
-        // The jump [p] of the whole step (the exchange wrote the last round's).
+        Some(div_ratio)
+    }
+
+    /// The jump [p] of the whole step (the exchange wrote the last round's),
+    /// and the fabric's share of the impulse: the external velocity J / m
+    /// on moving vertices.
+    fn give_fabric(&mut self, world: &mut World, dt_f: f64, rep: &mut FluidStepReport) {
         for &v in &self.spec.coupled {
             let v = v as usize;
             let n = self.normals[v];
@@ -388,7 +450,6 @@ impl Coupling {
                 0.0
             };
         }
-        // The fabric's share: the external velocity J / m on moving vertices.
         for &v in &self.spec.coupled {
             let v = v as usize;
             let im = world.inv_mass()[v];
@@ -411,27 +472,27 @@ impl Coupling {
                 rep.impulse_on_fabric[c] += m * (world.state.w[3 * v + c] - before[c]);
             }
         }
-        if self.spec.added_mass > 0.0 {
-            // The sub-steps start from here; each coupled vertex drags an
-            // air layer of mass m_a = added_mass · ρ · A · h normal to it.
-            let layer = self.spec.added_mass * self.fluid.params().density * self.fluid.params().cell_size;
-            for &v in &self.spec.coupled {
-                let v = v as usize;
-                let im = world.inv_mass()[v];
-                let ma = layer * self.areas[v];
-                self.added_share[v] = if im > 0.0 && ma > 0.0 {
-                    ma / (ma + 1.0 / im)
-                } else {
-                    0.0
-                };
-                self.w_ref[3 * v..3 * v + 3].copy_from_slice(&world.state.w[3 * v..3 * v + 3]);
-            }
+    }
+
+    /// The sub-steps start from here; each coupled vertex drags an air
+    /// layer of mass m_a = added_mass · ρ · A · h normal to it.
+    fn arm_added_mass(&mut self, world: &World) {
+        let layer = self.spec.added_mass * self.fluid.params().density * self.fluid.params().cell_size;
+        for &v in &self.spec.coupled {
+            let v = v as usize;
+            let im = world.inv_mass()[v];
+            let ma = layer * self.areas[v];
+            self.added_share[v] = if im > 0.0 && ma > 0.0 {
+                ma / (ma + 1.0 / im)
+            } else {
+                0.0
+            };
+            self.w_ref[3 * v..3 * v + 3].copy_from_slice(&world.state.w[3 * v..3 * v + 3]);
         }
-        for c in 0..3 {
-            rep.force[c] = rep.impulse_on_points[c] / dt_f;
-        }
-        rep.div_ratio = div_ratio;
-        self.sub_left = n_sub;
+    }
+
+    /// Adds the step to the running totals.
+    fn book_totals(&mut self, rep: &FluidStepReport, div_ratio: f64, t0: std::time::Instant) {
         let t = &mut self.totals;
         t.fluid_steps += 1;
         for c in 0..3 {
@@ -444,8 +505,11 @@ impl Coupling {
         });
         t.max_div_ratio = t.max_div_ratio.max(div_ratio);
         t.fluid_wall_s += t0.elapsed().as_secs_f64();
-        self.last = rep;
-        true
+        t.advection_wall_s += rep.advection_wall_s;
+        t.viscosity_wall_s += rep.viscosity_wall_s;
+        t.pressure_wall_s += rep.pressure_wall_s;
+        t.exchange_wall_s += rep.exchange_wall_s;
+        t.fabric_wall_s += rep.fabric_wall_s;
     }
 
     fn stop(&mut self, world: &mut World) -> bool {

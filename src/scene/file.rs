@@ -158,6 +158,10 @@ pub struct FluidFile {
     /// Courant number of the fluid step (default 1).
     #[serde(default)]
     pub cfl: Option<f64>,
+    /// Pressure solve: `"fft"` (default, exact by fast transforms) or
+    /// `"pcg"` (Jacobi-preconditioned CG to `pressure_tol`, the reference).
+    #[serde(default)]
+    pub pressure: Option<String>,
     #[serde(default)]
     pub pressure_tol: Option<f64>,
     #[serde(default)]

@@ -108,6 +108,13 @@ fn flow_params(ctx: &Ctx, f: &FluidFile) -> Result<FluidParams, SceneError> {
         faces,
         initial_velocity,
         cfl: f.cfl.unwrap_or(d.cfl),
+        pressure_solver: match f.pressure.as_deref() {
+            None | Some("fft") => crate::fluid::PressureSolver::Fft,
+            Some("pcg") => crate::fluid::PressureSolver::Pcg,
+            Some(s) => {
+                return Err(ctx.err("fluid.pressure", format!("expected \"fft\" or \"pcg\", got \"{s}\"")));
+            }
+        },
         pressure_tol: f.pressure_tol.unwrap_or(d.pressure_tol),
         viscous_tol: f.viscous_tol.unwrap_or(d.viscous_tol),
         max_cg_iters: match f.max_cg_iters {
