@@ -2,8 +2,10 @@
 # Installs what drape's server, browser tests and Rerun read-back need, when
 # missing: Debian chromium + fonts (browser tests, plot labels), web/
 # node_modules (three.js, playwright-core), and a Python venv with the
-# official rerun-sdk 0.36.3 (the `rerun` CLI that reads recordings back).
-# Usage: scripts/setup.sh [web|browser|rerun|all]   (default: all)
+# official rerun-sdk 0.36.3 (the `rerun` CLI that reads recordings back), and
+# Ray in that venv (the sweep test runs `scripts/sweep_ray.py` on a local
+# Ray instance).
+# Usage: scripts/setup.sh [web|browser|rerun|ray|all]   (default: all)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 what="${1:-all}"
@@ -34,5 +36,13 @@ if [[ "$what" == all || "$what" == rerun ]]; then
     echo "setup: python venv .venv with rerun-sdk==0.36.3"
     python3 -m venv .venv
     .venv/bin/pip install -q --disable-pip-version-check rerun-sdk==0.36.3
+  fi
+fi
+
+if [[ "$what" == all || "$what" == ray ]]; then
+  [[ -x .venv/bin/python ]] || python3 -m venv .venv
+  if ! .venv/bin/python -c 'import ray' 2>/dev/null; then
+    echo "setup: ray==2.60.1 into .venv"
+    .venv/bin/pip install -q --disable-pip-version-check "ray==2.60.1"
   fi
 fi

@@ -13,6 +13,8 @@ use crate::run::headless::{self, RunSummary};
 use crate::run::session::Session;
 use crate::run::sink::FrameSink;
 use crate::scene;
+mod sweep;
+
 use crate::sim::integrate::{self, Scheme};
 
 #[derive(Parser, Debug)]
@@ -41,6 +43,8 @@ enum Cmd {
     Stress(StressArgs),
     /// Benchmarks.
     Bench(BenchArgs),
+    /// Parameter studies: expand a sweep file into variants, run them, collect a table.
+    Sweep(sweep::SweepArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -240,6 +244,7 @@ pub fn main() -> ExitCode {
         Cmd::Bench(a) => match a.what {
             BenchCmd::WorkPrecision(w) => cmd_work_precision(w),
         },
+        Cmd::Sweep(a) => sweep::cmd_sweep(a),
     };
     match res {
         Ok(()) => ExitCode::SUCCESS,

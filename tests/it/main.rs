@@ -12,3 +12,4 @@ mod physics;
 #[cfg(feature = "rerun")]
 mod rerun;
 mod server;
+mod sweep;
