@@ -80,7 +80,8 @@ pub fn cmd_sweep(a: SweepArgs) -> anyhow::Result<()> {
                 return Err(bad(format!("--jobs: must be between 1 and 256 (got {})", r.jobs)));
             }
             let s = load(&r.common)?;
-            let exe = std::env::current_exe().map_err(|e| anyhow::anyhow!("cannot find the drape binary: {e}"))?;
+            let exe =
+                std::env::current_exe().map_err(|e| anyhow::anyhow!("cannot find the drape binary: {e}"))?;
             let bar = std::io::stderr().is_terminal().then(|| {
                 let b = indicatif::ProgressBar::new(0);
                 b.set_style(
@@ -96,7 +97,8 @@ pub fn cmd_sweep(a: SweepArgs) -> anyhow::Result<()> {
                     b.set_message(id.to_string());
                 }
             };
-            let counts = sweep::run(&s, &r.common.out, &exe, r.jobs, &progress).map_err(|e| bad(e.to_string()))?;
+            let counts =
+                sweep::run(&s, &r.common.out, &exe, r.jobs, &progress).map_err(|e| bad(e.to_string()))?;
             if let Some(b) = bar {
                 b.finish_and_clear();
             }
@@ -123,7 +125,10 @@ pub fn cmd_sweep(a: SweepArgs) -> anyhow::Result<()> {
         }
         SweepCmd::Collect(c) => {
             let s = load(&c.common)?;
-            let plot_field = c.plot.clone().or_else(|| c.x.as_ref().map(|_| c.fields[0].clone()));
+            let plot_field = c
+                .plot
+                .clone()
+                .or_else(|| c.x.as_ref().map(|_| c.fields[0].clone()));
             let plot = match (&plot_field, &c.x) {
                 (Some(f), Some(x)) => Some((f.as_str(), x.as_str())),
                 (Some(_), None) => return Err(bad("--plot: needs --x, the axis to plot against")),
@@ -138,7 +143,11 @@ pub fn cmd_sweep(a: SweepArgs) -> anyhow::Result<()> {
                 if t.missing.is_empty() {
                     String::new()
                 } else {
-                    format!(" ({} without a result: {})", t.missing.len(), t.missing.join(", "))
+                    format!(
+                        " ({} without a result: {})",
+                        t.missing.len(),
+                        t.missing.join(", ")
+                    )
                 }
             );
             Ok(())

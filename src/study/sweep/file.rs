@@ -139,7 +139,8 @@ fn err(file: &str, field: impl Into<String>, reason: impl Into<String>) -> Sweep
 /// [`super::expand`]).
 pub fn load(path: &Path) -> Result<Sweep, SweepError> {
     let file = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| err(&file, "(file)", format!("cannot read: {e}")))?;
+    let text =
+        std::fs::read_to_string(path).map_err(|e| err(&file, "(file)", format!("cannot read: {e}")))?;
     let base = path.parent().unwrap_or(Path::new(".")).to_path_buf();
     parse_str(&text, &file, &base)
 }
@@ -150,14 +151,23 @@ pub fn parse_str(text: &str, file: &str, base: &Path) -> Result<Sweep, SweepErro
     let de = &mut serde_json::Deserializer::from_str(text);
     let raw: SweepFile = serde_path_to_error::deserialize(de).map_err(|e| {
         let path = e.path().to_string();
-        let field = if path == "." || path.is_empty() { "(root)".to_string() } else { path };
+        let field = if path == "." || path.is_empty() {
+            "(root)".to_string()
+        } else {
+            path
+        };
         err(file, field, e.into_inner().to_string())
     })?;
     validate(raw, file, base)
 }
 
 fn validate(raw: SweepFile, file: &str, base: &Path) -> Result<Sweep, SweepError> {
-    if raw.name.trim().is_empty() || !raw.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-') {
+    if raw.name.trim().is_empty()
+        || !raw
+            .name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+    {
         return Err(err(file, "name", "must be non-empty letters, digits, '_' or '-'"));
     }
     let (scene, scene_base) = base_scene(&raw.scene, file, base)?;
@@ -171,14 +181,24 @@ fn validate(raw: SweepFile, file: &str, base: &Path) -> Result<Sweep, SweepError
     for i in 0..axes.len() {
         for j in 0..i {
             if axes[i].pointer == axes[j].pointer {
-                return Err(err(file, format!("axes[{i}].pointer"), format!("'{}' is already axes[{j}]", axes[i].pointer)));
+                return Err(err(
+                    file,
+                    format!("axes[{i}].pointer"),
+                    format!("'{}' is already axes[{j}]", axes[i].pointer),
+                ));
             }
         }
     }
     let product = match raw.product.as_deref() {
         None | Some("grid") => Product::Grid,
         Some("zip") => Product::Zip,
-        Some(other) => return Err(err(file, "product", format!("unknown product '{other}' (expected grid or zip)"))),
+        Some(other) => {
+            return Err(err(
+                file,
+                "product",
+                format!("unknown product '{other}' (expected grid or zip)"),
+            ));
+        }
     };
     if product == Product::Zip {
         let n = axes[0].values.len();
@@ -186,7 +206,10 @@ fn validate(raw: SweepFile, file: &str, base: &Path) -> Result<Sweep, SweepError
             return Err(err(
                 file,
                 format!("axes[{i}]"),
-                format!("zip needs axes of equal length ({} values, axes[0] has {n})", a.values.len()),
+                format!(
+                    "zip needs axes of equal length ({} values, axes[0] has {n})",
+                    a.values.len()
+                ),
             ));
         }
     }
@@ -215,7 +238,13 @@ fn base_scene(v: &Value, file: &str, base: &Path) -> Result<(Value, PathBuf), Sw
             (value, path.parent().unwrap_or(Path::new(".")).to_path_buf())
         }
         Value::Object(_) => (v.clone(), base.to_path_buf()),
-        _ => return Err(err(file, "scene", "must be a path to a scene file or an inline scene object")),
+        _ => {
+            return Err(err(
+                file,
+                "scene",
+                "must be a path to a scene file or an inline scene object",
+            ));
+        }
     };
     if !scene.is_object() {
         return Err(err(file, "scene", "the scene must be a JSON object"));
@@ -235,7 +264,11 @@ fn base_scene(v: &Value, file: &str, base: &Path) -> Result<(Value, PathBuf), Sw
 
 fn axis(a: &AxisFile, file: &str, field: &str) -> Result<Axis, SweepError> {
     if !(a.pointer.starts_with('/') && a.pointer.len() > 1) {
-        return Err(err(file, format!("{field}.pointer"), "must be a JSON pointer such as \"/material/k\""));
+        return Err(err(
+            file,
+            format!("{field}.pointer"),
+            "must be a JSON pointer such as \"/material/k\"",
+        ));
     }
     let values = match (&a.values, &a.range) {
         (Some(v), None) => {
@@ -264,7 +297,13 @@ fn range_values(r: &RangeFile, file: &str, field: &str) -> Result<Vec<Value>, Sw
     let log = match r.scale.as_deref() {
         None | Some("linear") => false,
         Some("log") => true,
-        Some(o) => return Err(err(file, format!("{field}.scale"), format!("unknown scale '{o}' (expected linear or log)"))),
+        Some(o) => {
+            return Err(err(
+                file,
+                format!("{field}.scale"),
+                format!("unknown scale '{o}' (expected linear or log)"),
+            ));
+        }
     };
     if log && !(r.start > 0.0 && r.stop > 0.0) {
         return Err(err(file, field, "a log range needs start > 0 and stop > 0"));
@@ -306,14 +345,25 @@ fn run_options(run: &serde_json::Map<String, Value>, file: &str) -> Result<RunOp
         match k.as_str() {
             "duration" => o.duration = Some(positive(k, v)?),
             "dt" => o.dt = Some(positive(k, v)?),
-            "steps" => o.steps = Some(v.as_u64().filter(|&s| s > 0).ok_or_else(|| err(file, "run.steps", "must be a whole number > 0"))?),
+            "steps" => {
+                o.steps = Some(
+                    v.as_u64()
+                        .filter(|&s| s > 0)
+                        .ok_or_else(|| err(file, "run.steps", "must be a whole number > 0"))?,
+                )
+            }
             "scheme" => {
-                let s = v.as_str().ok_or_else(|| err(file, "run.scheme", "must be a scheme name"))?;
+                let s = v
+                    .as_str()
+                    .ok_or_else(|| err(file, "run.scheme", "must be a scheme name"))?;
                 if crate::sim::integrate::Scheme::from_name(s).is_none() {
                     return Err(err(
                         file,
                         "run.scheme",
-                        format!("unknown scheme '{s}' (expected {})", crate::sim::integrate::Scheme::names()),
+                        format!(
+                            "unknown scheme '{s}' (expected {})",
+                            crate::sim::integrate::Scheme::names()
+                        ),
                     ));
                 }
                 o.scheme = Some(s.to_string());
@@ -322,7 +372,8 @@ fn run_options(run: &serde_json::Map<String, Value>, file: &str) -> Result<RunOp
                 o.threads = v
                     .as_u64()
                     .filter(|&t| (1..=1024).contains(&t))
-                    .ok_or_else(|| err(file, "run.threads", "must be a whole number from 1 to 1024"))? as usize
+                    .ok_or_else(|| err(file, "run.threads", "must be a whole number from 1 to 1024"))?
+                    as usize
             }
             other => {
                 return Err(err(

@@ -107,7 +107,12 @@ pub fn combinations(sweep: &Sweep) -> Vec<Vec<Value>> {
 pub fn describe(values: &serde_json::Map<String, Value>) -> String {
     values
         .iter()
-        .map(|(k, v)| format!("{k}={}", v.as_str().map(str::to_string).unwrap_or_else(|| v.to_string())))
+        .map(|(k, v)| {
+            format!(
+                "{k}={}",
+                v.as_str().map(str::to_string).unwrap_or_else(|| v.to_string())
+            )
+        })
         .collect::<Vec<_>>()
         .join(", ")
 }
@@ -131,10 +136,13 @@ pub fn set_pointer(doc: &mut Value, pointer: &str, value: Value) -> Result<(), S
                     map.insert(t.clone(), value);
                     return Ok(());
                 }
-                map.entry(t.clone()).or_insert_with(|| Value::Object(Default::default()))
+                map.entry(t.clone())
+                    .or_insert_with(|| Value::Object(Default::default()))
             }
             Value::Array(arr) => {
-                let idx: usize = t.parse().map_err(|_| format!("'/{here}' is an array: '{t}' is not an index"))?;
+                let idx: usize = t
+                    .parse()
+                    .map_err(|_| format!("'/{here}' is an array: '{t}' is not an index"))?;
                 let len = arr.len();
                 let slot = arr
                     .get_mut(idx)
@@ -232,11 +240,12 @@ pub fn variants(sweep: &Sweep) -> Result<Vec<(Variant, Value)>, SweepError> {
             })?;
         }
         let label = format!("variant {named}");
-        let parsed = crate::scene::from_value(scene.clone(), &label, &sweep.scene_base).map_err(|e| SweepError {
-            file: sweep.file.clone(),
-            field: format!("{label}: {}", e.field),
-            reason: e.reason,
-        })?;
+        let parsed =
+            crate::scene::from_value(scene.clone(), &label, &sweep.scene_base).map_err(|e| SweepError {
+                file: sweep.file.clone(),
+                field: format!("{label}: {}", e.field),
+                reason: e.reason,
+            })?;
         let run_args = sweep.run.args();
         let fluid = parsed.fluid.is_some();
         let text = canonical(&scene);
@@ -269,7 +278,10 @@ fn command_args(keep: &Keep, scene: &str, run_args: &[String], id: &str, fluid: 
     let out = |ext: &str| format!("results/{id}.{ext}");
     if keep.series {
         // Parachutes have the series CSV; cloth scenes their probes' CSV.
-        a.extend([if fluid { "--series-csv" } else { "--probe-csv" }.to_string(), out("series.csv")]);
+        a.extend([
+            if fluid { "--series-csv" } else { "--probe-csv" }.to_string(),
+            out("series.csv"),
+        ]);
     }
     if keep.obj {
         a.extend(["--obj".into(), out("obj")]);
@@ -334,15 +346,25 @@ mod tests {
         assert_eq!(d["drive"]["gravity"], json!([0, 0, -9.81]));
         assert_eq!(d["pin"]["vertices"], json!([1, 7]));
         assert_eq!(d["a/b"]["c~d"], json!(true));
-        assert!(set_pointer(&mut d, "/pin/vertices/9", json!(0)).unwrap_err().contains("no index 9"));
-        assert!(set_pointer(&mut d, "/material/k/x", json!(0)).unwrap_err().contains("a number"));
+        assert!(
+            set_pointer(&mut d, "/pin/vertices/9", json!(0))
+                .unwrap_err()
+                .contains("no index 9")
+        );
+        assert!(
+            set_pointer(&mut d, "/material/k/x", json!(0))
+                .unwrap_err()
+                .contains("a number")
+        );
         assert!(set_pointer(&mut d, "material", json!(0)).is_err());
     }
 
     #[test]
     fn canonical_json_does_not_depend_on_key_order() {
-        let a: Value = serde_json::from_str(r#"{"b": 1, "a": {"y": [1, {"q": 2, "p": 3}], "x": "s"}}"#).unwrap();
-        let b: Value = serde_json::from_str(r#"{"a": {"x": "s", "y": [1, {"p": 3, "q": 2}]}, "b": 1}"#).unwrap();
+        let a: Value =
+            serde_json::from_str(r#"{"b": 1, "a": {"y": [1, {"q": 2, "p": 3}], "x": "s"}}"#).unwrap();
+        let b: Value =
+            serde_json::from_str(r#"{"a": {"x": "s", "y": [1, {"p": 3, "q": 2}]}, "b": 1}"#).unwrap();
         assert_eq!(canonical(&a), canonical(&b));
         assert_eq!(canonical(&a), r#"{"a":{"x":"s","y":[1,{"p":3,"q":2}]},"b":1}"#);
         assert_ne!(fnv1a64(canonical(&a).as_bytes()), fnv1a64(b"{}"));
@@ -374,21 +396,48 @@ mod tests {
                {{"pointer": "/material/m", "range": {{"start": 0.1, "stop": 0.2, "num": 2}}}}]}}"#
         ))
         .unwrap();
-        assert_eq!(combinations(&z), vec![vec![json!(1), json!(0.1)], vec![json!(2), json!(0.2)]]);
+        assert_eq!(
+            combinations(&z),
+            vec![vec![json!(1), json!(0.1)], vec![json!(2), json!(0.2)]]
+        );
     }
 
     #[test]
     fn bad_sweeps_name_the_field() {
         let cases = [
             (r#""axes": []"#, "axes"),
-            (r#""axes": [{"pointer": "material/k", "values": [1]}]"#, "axes[0].pointer"),
-            (r#""axes": [{"pointer": "/material/k", "values": []}]"#, "axes[0].values"),
-            (r#""axes": [{"pointer": "/material/k", "range": {"start": 1, "stop": 2, "num": 1}}]"#, "axes[0].range.num"),
-            (r#""axes": [{"pointer": "/material/k", "values": [1]}], "product": "cube""#, "product"),
-            (r#""axes": [{"pointer": "/material/k", "values": [1]}], "run": {"durration": 1}"#, "run.durration"),
-            (r#""axes": [{"pointer": "/material/k", "values": [1]}], "run": {"scheme": "rk5"}"#, "run.scheme"),
-            (r#""axes": [{"pointer": "/material/k", "values": [1]}], "keep": ["png"]"#, "keep[0]"),
-            (r#""axes": [{"pointer": "/material/k", "values": [1, 2]}, {"pointer": "/material/m", "values": [1]}], "product": "zip""#, "axes[1]"),
+            (
+                r#""axes": [{"pointer": "material/k", "values": [1]}]"#,
+                "axes[0].pointer",
+            ),
+            (
+                r#""axes": [{"pointer": "/material/k", "values": []}]"#,
+                "axes[0].values",
+            ),
+            (
+                r#""axes": [{"pointer": "/material/k", "range": {"start": 1, "stop": 2, "num": 1}}]"#,
+                "axes[0].range.num",
+            ),
+            (
+                r#""axes": [{"pointer": "/material/k", "values": [1]}], "product": "cube""#,
+                "product",
+            ),
+            (
+                r#""axes": [{"pointer": "/material/k", "values": [1]}], "run": {"durration": 1}"#,
+                "run.durration",
+            ),
+            (
+                r#""axes": [{"pointer": "/material/k", "values": [1]}], "run": {"scheme": "rk5"}"#,
+                "run.scheme",
+            ),
+            (
+                r#""axes": [{"pointer": "/material/k", "values": [1]}], "keep": ["png"]"#,
+                "keep[0]",
+            ),
+            (
+                r#""axes": [{"pointer": "/material/k", "values": [1, 2]}, {"pointer": "/material/m", "values": [1]}], "product": "zip""#,
+                "axes[1]",
+            ),
         ];
         for (axes, field) in cases {
             let e = sweep(&format!(r#"{{"name": "b", "scene": {SCENE}, {axes}}}"#)).unwrap_err();

@@ -42,19 +42,31 @@ fn run_one(drape: &Path, dir: &Path, v: &Variant) -> Result<(), String> {
     let err_path = dir.join("results").join(format!("{}.error.json", v.id));
     let fail = |exit: Option<i32>, msg: String| -> Result<(), String> {
         let body = serde_json::json!({"id": v.id, "values": v.values, "exit": exit, "error": msg});
-        let _ = write_atomic(&err_path, serde_json::to_string_pretty(&body).unwrap_or_default().as_bytes());
+        let _ = write_atomic(
+            &err_path,
+            serde_json::to_string_pretty(&body).unwrap_or_default().as_bytes(),
+        );
         Err(msg)
     };
     if !out.status.success() {
         let stderr = String::from_utf8_lossy(&out.stderr);
-        let line = stderr.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("(no message)");
+        let line = stderr
+            .lines()
+            .rev()
+            .find(|l| !l.trim().is_empty())
+            .unwrap_or("(no message)");
         return fail(out.status.code(), line.trim().to_string());
     }
     // The report is kept as the run printed it (the Ray runner does the
     // same), after checking that it is one JSON object.
     match serde_json::from_slice::<Value>(&out.stdout) {
         Ok(Value::Object(_)) => {}
-        Ok(_) => return fail(out.status.code(), "the run printed JSON that is not an object".into()),
+        Ok(_) => {
+            return fail(
+                out.status.code(),
+                "the run printed JSON that is not an object".into(),
+            );
+        }
         Err(e) => return fail(out.status.code(), format!("the run printed no JSON report: {e}")),
     }
     write_atomic(&result_path(dir, v), &out.stdout).map_err(|e| e.to_string())?;
@@ -91,10 +103,11 @@ pub fn run(
                     let i = next.fetch_add(1, Ordering::SeqCst);
                     let Some(v) = todo.get(i) else { break };
                     if let Err(e) = run_one(drape, dir, v) {
-                        failed
-                            .lock()
-                            .unwrap_or_else(|p| p.into_inner())
-                            .push((v.id.clone(), describe(&v.values), e));
+                        failed.lock().unwrap_or_else(|p| p.into_inner()).push((
+                            v.id.clone(),
+                            describe(&v.values),
+                            e,
+                        ));
                     }
                     let n = done.fetch_add(1, Ordering::SeqCst) + 1;
                     progress(n, todo.len(), &v.id);
@@ -153,7 +166,12 @@ pub struct Table {
 /// fields) and `DIR/table.md`; with `plot = Some((field, pointer))` also
 /// `DIR/plot.png` of the field against that axis (one line per value of the
 /// other axes).
-pub fn collect(sweep: &Sweep, dir: &Path, fields: &[String], plot: Option<(&str, &str)>) -> Result<Table, SweepError> {
+pub fn collect(
+    sweep: &Sweep,
+    dir: &Path,
+    fields: &[String],
+    plot: Option<(&str, &str)>,
+) -> Result<Table, SweepError> {
     let manifest = Manifest::read(dir)?;
     let pointers: Vec<String> = sweep.axes.iter().map(|a| a.pointer.clone()).collect();
     let mut header = pointers.clone();
@@ -163,13 +181,24 @@ pub fn collect(sweep: &Sweep, dir: &Path, fields: &[String], plot: Option<(&str,
     let mut reports = Vec::new();
     for v in &manifest.variants {
         let p = result_path(dir, v);
-        let report: Option<Value> = std::fs::read_to_string(&p).ok().and_then(|t| serde_json::from_str(&t).ok());
+        let report: Option<Value> = std::fs::read_to_string(&p)
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok());
         if report.is_none() {
             missing.push(v.id.clone());
         }
-        let mut row: Vec<String> = pointers.iter().map(|k| v.values.get(k).map(cell).unwrap_or_default()).collect();
+        let mut row: Vec<String> = pointers
+            .iter()
+            .map(|k| v.values.get(k).map(cell).unwrap_or_default())
+            .collect();
         for f in fields {
-            row.push(report.as_ref().and_then(|r| field(r, f)).map(|x| cell(&x)).unwrap_or_default());
+            row.push(
+                report
+                    .as_ref()
+                    .and_then(|r| field(r, f))
+                    .map(|x| cell(&x))
+                    .unwrap_or_default(),
+            );
         }
         rows.push(row);
         reports.push((v, report));
@@ -189,7 +218,11 @@ pub fn collect(sweep: &Sweep, dir: &Path, fields: &[String], plot: Option<(&str,
     if let Some((f, axis)) = plot {
         plot_field(sweep, dir, &reports, f, axis)?;
     }
-    Ok(Table { header, rows, missing })
+    Ok(Table {
+        header,
+        rows,
+        missing,
+    })
 }
 
 fn plot_field(
@@ -218,13 +251,24 @@ fn plot_field(
         };
         let mut others = v.values.clone();
         others.remove(axis);
-        let name = if others.is_empty() { f.to_string() } else { describe(&others) };
+        let name = if others.is_empty() {
+            f.to_string()
+        } else {
+            describe(&others)
+        };
         match lines.iter_mut().find(|(n, _)| *n == name) {
             Some((_, pts)) => pts.push((x, y)),
             None => lines.push((name, vec![(x, y)])),
         }
     }
-    const COLOURS: [(u8, u8, u8); 6] = [(31, 119, 180), (214, 39, 40), (44, 160, 44), (255, 127, 14), (148, 103, 189), (140, 86, 75)];
+    const COLOURS: [(u8, u8, u8); 6] = [
+        (31, 119, 180),
+        (214, 39, 40),
+        (44, 160, 44),
+        (255, 127, 14),
+        (148, 103, 189),
+        (140, 86, 75),
+    ];
     let series: Vec<Series> = lines
         .into_iter()
         .enumerate()
@@ -245,5 +289,14 @@ fn plot_field(
         });
     }
     let p = dir.join("plot.png");
-    plot_lines(&p, (720, 440), &format!("{}: {f}", sweep.name), axis, f, &series, &[]).map_err(|e| io_err(&p, e))
+    plot_lines(
+        &p,
+        (720, 440),
+        &format!("{}: {f}", sweep.name),
+        axis,
+        f,
+        &series,
+        &[],
+    )
+    .map_err(|e| io_err(&p, e))
 }
