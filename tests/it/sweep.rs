@@ -214,7 +214,7 @@ fn a_failed_variant_is_reported_with_its_error_and_the_others_finish() {
     let o = sweep(&["run", sp, "--out", op, "--jobs", "2"]);
     assert!(!o.status.success(), "{}", text(&o));
     let t = text(&o);
-    assert!(t.contains("ran 3, skipped 0, failed 1"), "{t}");
+    assert!(t.contains("ran 3, skipped 0 (already done), failed 1"), "{t}");
     assert!(
         t.contains(&format!("failed: {bad_id} (")) && t.contains("/material/k=100"),
         "{t}"
@@ -229,7 +229,7 @@ fn a_failed_variant_is_reported_with_its_error_and_the_others_finish() {
     // Fixed, the next run does only that variant.
     std::fs::remove_dir(out.join("results").join(format!("{bad_id}.obj"))).unwrap();
     let o = sweep(&["run", sp, "--out", op]);
-    assert!(text(&o).contains("ran 1, skipped 3, failed 0"), "{}", text(&o));
+    assert!(text(&o).contains("ran 1, skipped 3 (already done), failed 0"), "{}", text(&o));
     assert!(!out.join("results").join(format!("{bad_id}.error.json")).exists());
 }
 
