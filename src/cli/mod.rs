@@ -13,6 +13,7 @@ mod scenes;
 mod serve;
 mod spectrum;
 mod stress;
+mod sweep;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -52,6 +53,8 @@ enum Cmd {
     Bench(BenchArgs),
     /// List the scenes built into this binary, with their descriptions.
     Scenes(ScenesArgs),
+    /// Parameter studies: expand a sweep file into variants, run them, collect a table.
+    Sweep(sweep::SweepArgs),
 }
 
 /// How a scene argument reads (see `scene::builtin::SceneRef::parse`).
@@ -260,6 +263,7 @@ pub fn main() -> ExitCode {
             BenchCmd::WorkPrecision(w) => bench::cmd_work_precision(w),
         },
         Cmd::Scenes(a) => scenes::cmd_scenes(a),
+        Cmd::Sweep(a) => sweep::cmd_sweep(a),
     };
     match res {
         Ok(()) => ExitCode::SUCCESS,

@@ -13,3 +13,4 @@ mod physics;
 #[cfg(feature = "rerun")]
 mod rerun;
 mod server;
+mod sweep;
