@@ -37,6 +37,7 @@ use std::time::{Duration, Instant};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
 
+use drape::serve::command::Command;
 use drape::serve::sim_thread::{Pacing, RunnerOptions, Stats};
 use drape::serve::{self, Config};
 
@@ -316,8 +317,52 @@ fn env_num(name: &str, default: f64) -> f64 {
         .unwrap_or(default)
 }
 
+/// Bytes per frame of the two frame kinds (kind 1 f32, kind 2 compact) on
+/// the drum and a 128 × 128-cell cloth, after some steps so the cloth has
+/// moved; printed as a table before the load measurement.
+fn frame_bytes(root: &Path) {
+    use drape::run::frame;
+    use drape::run::session::Session;
+    let cloth = serde_json::json!({
+        "name": "cloth128",
+        "mesh": {"kind": "grid", "size": [1.0, 1.0], "cells": [128, 128]},
+        "material": {"model": "fabric", "k": 500, "m": 0.001},
+        "pin": {"edge": "top"},
+        "drive": {"gravity": [0, 0, -9.81]},
+        "integrator": {"scheme": "verlet", "dt": "auto"},
+        "output": {"fps": 60}
+    });
+    let scenes = [
+        (
+            "drum",
+            drape::scene::load(&root.join("scenes/drum.json")).expect("drum"),
+        ),
+        (
+            "cloth 128x128",
+            drape::scene::from_value(cloth, "cloth128", root).expect("cloth"),
+        ),
+    ];
+    println!("| scene | vertices | kind 1 (f32) bytes | kind 2 (compact) bytes | ratio |");
+    println!("|---|---|---|---|---|");
+    for (name, scene) in scenes {
+        let mut s = Session::new(scene);
+        s.step_n(50);
+        let f = s.frame();
+        let (k1, k2) = (
+            f.encode().len(),
+            frame::encode_compact(0, 0, 0.0, &f.positions).len(),
+        );
+        println!(
+            "| {name} | {} | {k1} | {k2} | {:.2} |",
+            f.n_verts(),
+            k1 as f64 / k2 as f64
+        );
+    }
+}
+
 fn main() {
     // `cargo bench` passes `--bench`; nothing else to parse.
+    frame_bytes(Path::new(env!("CARGO_MANIFEST_DIR")));
     let seconds = env_num("WS_LOAD_SECONDS", 2.0);
     let rounds = env_num("WS_LOAD_ROUNDS", 4.0).max(1.0) as usize;
     let window = Duration::from_secs_f64(seconds);
@@ -341,8 +386,10 @@ fn main() {
     };
     let server = rt.block_on(serve::spawn(cfg)).expect("server starts");
     let n_verts = rt
-        .block_on(server.runner.call(|sim| sim.session.world.n_verts()))
-        .expect("runner");
+        .block_on(server.runner.request(Command::Scene))
+        .expect("runner")
+        .info
+        .n_verts;
     let expect = (28 + 12 * n_verts) as u64;
     std::thread::sleep(Duration::from_millis(500));
 

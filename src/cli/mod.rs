@@ -146,6 +146,32 @@ struct ServeArgs {
     /// Allow cross-origin requests from this origin (CORS is off by default).
     #[arg(long)]
     cors_origin: Option<String>,
+    /// Control token for POST/PATCH (default: the DRAPE_TOKEN environment
+    /// variable; off loopback without either, one is generated and printed).
+    #[arg(long)]
+    token: Option<String>,
+    /// Whether watching (GET, /ws) needs the token too: open or token.
+    #[arg(long, default_value = "open", value_parser = ["open", "token"])]
+    viewers: String,
+    /// A host name besides the bound address that requests may use (Host
+    /// and Origin checks); repeat for several.
+    #[arg(long = "allow-host")]
+    allow_host: Vec<String>,
+    /// Behind a reverse proxy: honour X-Forwarded-Host/-For and require a token.
+    #[arg(long)]
+    behind_proxy: bool,
+    /// Largest recording file, MB.
+    #[arg(long, default_value_t = 1024)]
+    max_recording_mb: u64,
+    /// Largest total of the recordings folder, MB.
+    #[arg(long, default_value_t = 10240)]
+    max_recordings_total_mb: u64,
+    /// Most vertices of a scene loaded over the network.
+    #[arg(long, default_value_t = 250_000)]
+    max_scene_verts: usize,
+    /// Most WebSocket clients at once.
+    #[arg(long, default_value_t = 64)]
+    max_clients: usize,
 }
 
 #[derive(clap::Args, Debug)]
@@ -656,6 +682,16 @@ fn cmd_serve(a: ServeArgs) -> anyhow::Result<()> {
     config.addr = a.addr;
     config.rrd = a.rrd;
     config.cors_origin = a.cors_origin;
+    config.access.token = a
+        .token
+        .or_else(|| std::env::var("DRAPE_TOKEN").ok().filter(|t| !t.is_empty()));
+    config.access.viewers = crate::serve::auth::Viewers::from_name(&a.viewers).unwrap_or_default();
+    config.access.allow_hosts = a.allow_host;
+    config.access.behind_proxy = a.behind_proxy;
+    config.limits.record_file_bytes = a.max_recording_mb.saturating_mul(1 << 20);
+    config.limits.record_total_bytes = a.max_recordings_total_mb.saturating_mul(1 << 20);
+    config.limits.scene_max_verts = a.max_scene_verts;
+    config.limits.max_ws_clients = a.max_clients;
     if let Some(r) = a.recordings {
         config.recordings_dir = r;
     }
@@ -675,10 +711,13 @@ fn cmd_serve(a: ServeArgs) -> anyhow::Result<()> {
         // Tests and scripts read this line to learn the port.
         let mut out = std::io::stdout().lock();
         writeln!(out, "listening on http://{}", server.addr)?;
+        if let Some(url) = server.control_url() {
+            writeln!(out, "control (keep it private): {url}")?;
+        }
         out.flush()?;
         drop(out);
-        tokio::signal::ctrl_c().await?;
-        tracing::info!("Ctrl-C: shutting down");
+        crate::serve::shutdown_signal().await;
+        tracing::info!("SIGINT/SIGTERM: shutting down");
         server.shutdown().await?;
         Ok(())
     })

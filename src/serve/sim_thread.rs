@@ -2,18 +2,18 @@
 //! steps it; everything else talks to it by message.
 //!
 //! Channels, and what a slow party does to them:
-//! - **commands in**: a `std::sync::mpsc` channel of jobs (closures run on the
-//!   sim thread between two chunks of steps), each carrying a
+//! - **commands in**: a `std::sync::mpsc` channel of [`Command`]s (the closed
+//!   set of everything this thread accepts, `command.rs`), each carrying a
 //!   `tokio::sync::oneshot` for its reply. The sim thread drains every pending
-//!   job before the next chunk, so a job waits at most one chunk (the steps
-//!   that fit before the next frame deadline, at most one output interval).
-//!   A caller that stops waiting only drops its reply.
+//!   command before the next chunk, so a command waits at most one chunk (the
+//!   steps that fit before the next frame deadline, at most one output
+//!   interval). A caller that stops waiting only drops its reply.
 //! - **frames out**: a `tokio::sync::watch` holding the latest [`Published`]
 //!   frame, encoded once into `Bytes` that every WebSocket client shares
 //!   (cloning is a reference count). Latest wins: a client that reads slowly
 //!   (or never) just skips frames; the sim thread never waits for anyone.
 //! - **stats out**: a second `watch` with the latest [`Stats`], refreshed after
-//!   every job and every published frame, so `GET /api/stats` never waits for
+//!   every command and every published frame, so `GET /api/stats` never waits for
 //!   the sim thread.
 //!
 //! Frame schedule while playing: frame k is due at the wall instant
@@ -51,7 +51,11 @@ use tokio::sync::{oneshot, watch};
 use crate::run::flow_slice::FlowSlice;
 use crate::run::frame::Frame;
 use crate::run::session::Session;
-use crate::sim::{Diagnostics, ParamError, Params, ParamsUpdate};
+use crate::serve::command::{
+    Command, Loaded, NewScene, ParamsReply, RecordTo, Reply, SceneInfo, SceneReply, SimClock,
+};
+pub use crate::serve::command::{Pacing, RunnerGone, SimError, Stats};
+use crate::sim::{Diagnostics, ParamError, ParamsUpdate};
 
 /// Publications per wall second in [`Pacing::Fast`], and the cap in
 /// [`Pacing::RealTime`]: no client shows more, so encoding more is waste.
@@ -77,32 +81,6 @@ pub const MAX_LAG: Duration = Duration::from_millis(100);
 /// Least wall time between two flow-slice samples while playing (≤ 10 Hz).
 pub const FLOW_SLICE_PERIOD: Duration = Duration::from_millis(100);
 
-/// How a playing simulation advances.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Pacing {
-    /// Simulated time follows wall time (or runs flat out when it cannot).
-    RealTime,
-    /// As fast as possible.
-    Fast,
-}
-
-impl Pacing {
-    pub fn name(self) -> &'static str {
-        match self {
-            Pacing::RealTime => "realtime",
-            Pacing::Fast => "fast",
-        }
-    }
-
-    pub fn from_name(s: &str) -> Option<Self> {
-        match s {
-            "realtime" => Some(Pacing::RealTime),
-            "fast" => Some(Pacing::Fast),
-            _ => None,
-        }
-    }
-}
-
 /// One output frame as published to every client.
 #[derive(Debug, Clone)]
 pub struct Published {
@@ -113,66 +91,36 @@ pub struct Published {
     pub sim_time: f64,
     /// The wire message (`Frame::encode`), encoded once and shared.
     pub bytes: Bytes,
+    /// The compact (kind 2) message, encoded from `bytes` on first use by
+    /// the first compact client (off the sim thread), then shared.
+    pub compact: std::sync::OnceLock<Bytes>,
+    /// The packed (kind 3) message, likewise encoded once on first use.
+    pub packed: std::sync::OnceLock<Bytes>,
 }
 
-/// What `GET /api/stats` reports; refreshed by the sim thread.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Stats {
-    pub scene_gen: u32,
-    /// Simulated time, s.
-    pub time: f64,
-    pub steps: u64,
-    /// Steps per wall second over the last measuring window (0 when paused).
-    pub steps_per_second: f64,
-    /// Energies of the state at `steps`.
-    pub diag: Diagnostics,
-    /// ω_max for the current k and m, rad/s.
-    pub omega_max: f64,
-    pub dt: f64,
-    pub dt_limit: f64,
-    /// False once the blow-up guard tripped (the last good state is kept).
-    pub stable: bool,
-    pub trip: Option<String>,
-    pub running: bool,
-    pub pacing: Pacing,
-    /// Simulated seconds per wall second over the last window while playing.
-    pub real_time_factor: f64,
-    /// False when real-time pacing cannot keep up with wall time.
-    pub keeping_real_time: bool,
-    /// Wall time since the runner started, s (the clock of `steps_per_second`).
-    pub uptime_s: f64,
-    /// Frames published so far (all scenes).
-    pub frames_published: u64,
-    /// Frame deadlines passed without a frame because the thread was busy
-    /// past a whole frame period (a step longer than the period, a job, the
-    /// OS), so far.
-    pub frames_missed: u64,
-    /// Largest lateness of a published frame against its deadline over the
-    /// last measuring window, s.
-    pub frame_late_max_s: f64,
-    /// Frames published later than one step after their deadline (the
-    /// schedule's own tolerance; beyond it the thread was preempted or a
-    /// step took much longer than measured), so far.
-    pub frames_late: u64,
-    /// The measured wall time of one step (chunk-averaged), s; 0 until measured.
-    pub step_cost_s: f64,
-    /// Flow slices sampled so far (0 for scenes without a fluid).
-    pub flow_slices: u64,
-    /// Wall time of the last flow-slice sample on the sim thread, s.
-    pub flow_slice_cost_s: f64,
-    /// File being recorded to, if any.
-    pub recording: Option<PathBuf>,
-    /// The last recording error, if the sink failed.
-    pub record_error: Option<String>,
+impl Published {
+    /// The compact (kind 2) message of this frame, encoded once.
+    pub fn compact_bytes(&self) -> Bytes {
+        self.compact
+            .get_or_init(|| Bytes::from(crate::run::frame::compact_of(&self.bytes).unwrap_or_default()))
+            .clone()
+    }
+
+    /// The packed (kind 3) message of this frame, encoded once.
+    pub fn packed_bytes(&self) -> Bytes {
+        self.packed
+            .get_or_init(|| {
+                let d = crate::run::frame::decode(&self.bytes).ok();
+                Bytes::from(
+                    d.map(|d| {
+                        crate::run::frame::encode_packed(d.scene_gen, d.step, d.sim_time, &d.positions)
+                    })
+                    .unwrap_or_default(),
+                )
+            })
+            .clone()
+    }
 }
-
-/// A job for the sim thread.
-type Job = Box<dyn FnOnce(&mut Sim) + Send>;
-
-/// The sim thread has ended (the server is shutting down or it panicked).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
-#[error("the simulation thread has stopped")]
-pub struct RunnerGone;
 
 /// How to start the runner.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -195,7 +143,7 @@ impl Default for RunnerOptions {
 /// ends when the last handle is dropped or [`Runner::shutdown`] is called.
 #[derive(Debug, Clone)]
 pub struct Runner {
-    jobs: mpsc::Sender<Job>,
+    commands: mpsc::Sender<Command>,
     frames: watch::Receiver<Arc<Published>>,
     stats: watch::Receiver<Stats>,
     flow: watch::Receiver<Option<Arc<FlowSlice>>>,
@@ -211,12 +159,15 @@ impl Runner {
             step: session.world.state.step,
             sim_time: session.world.state.t,
             bytes: Bytes::from(session.frame().encode()),
+            compact: Default::default(),
+            packed: Default::default(),
         });
         let (frames_tx, frames) = watch::channel(first);
         let stats0 = Stats::of(&mut session, opts.running, opts.pacing);
         let (stats_tx, stats) = watch::channel(stats0);
         let (flow_tx, flow) = watch::channel(None);
-        let (jobs, rx) = mpsc::channel::<Job>();
+        let (commands, rx) = mpsc::channel::<Command>();
+        let info = Arc::new(SceneInfo::of(&session));
         let thread = std::thread::Builder::new()
             .name("drape-sim".into())
             .spawn(move || {
@@ -226,6 +177,7 @@ impl Runner {
                 let meter = RateMeter::new(now, &session);
                 let mut sim = Sim {
                     session,
+                    info,
                     running: opts.running,
                     pacing: opts.pacing,
                     frames_tx,
@@ -252,6 +204,7 @@ impl Runner {
                     keeping_real_time: true,
                     recording: None,
                     record_error: None,
+                    record_stopped: None,
                     quit: false,
                 };
                 sim.reschedule();
@@ -261,7 +214,7 @@ impl Runner {
             })
             .expect("the OS refused to start the sim thread");
         Self {
-            jobs,
+            commands,
             frames,
             stats,
             flow,
@@ -269,21 +222,12 @@ impl Runner {
         }
     }
 
-    /// Runs `f` on the sim thread between two chunks and returns its result.
-    /// The stats watch is refreshed before the reply is sent.
-    pub async fn call<R: Send + 'static>(
-        &self,
-        f: impl FnOnce(&mut Sim) -> R + Send + 'static,
-    ) -> Result<R, RunnerGone> {
+    /// Sends the command `make` builds around a reply sender and waits for
+    /// the reply, e.g. `runner.request(Command::Scene)` or
+    /// `runner.request(|r| Command::Step(10, r))`.
+    pub async fn request<T>(&self, make: impl FnOnce(Reply<T>) -> Command) -> Result<T, RunnerGone> {
         let (tx, rx) = oneshot::channel();
-        let job: Job = Box::new(move |sim| {
-            let out = f(sim);
-            sim.refresh_stats();
-            // The caller may have gone away (request cancelled): then the
-            // result is simply dropped.
-            let _ = tx.send(out);
-        });
-        self.jobs.send(job).map_err(|_| RunnerGone)?;
+        self.commands.send(make(tx)).map_err(|_| RunnerGone)?;
         rx.await.map_err(|_| RunnerGone)
     }
 
@@ -313,7 +257,7 @@ impl Runner {
     pub fn shutdown(&self) {
         let handle = self.thread.lock().ok().and_then(|mut h| h.take());
         if let Some(h) = handle {
-            let _ = self.jobs.send(Box::new(|sim: &mut Sim| sim.quit = true));
+            let _ = self.commands.send(Command::Quit);
             let _ = h.join();
         }
     }
@@ -389,20 +333,13 @@ impl Schedule {
 struct Recording {
     sink: crate::io::rerun::RerunSink,
     path: PathBuf,
+    /// Stop by itself once the file is this large, bytes.
+    max_bytes: Option<u64>,
 }
 
-/// Why a control command or a recording request was refused.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum SimError {
-    #[error("the simulation stopped ({0}); reset or load a scene to go on")]
-    Unstable(String),
-    #[error("already recording to {0}")]
-    AlreadyRecording(String),
-    #[error("not recording")]
-    NotRecording,
-    #[error("recording failed: {0}")]
-    Sink(String),
-}
+/// Why recording is refused in a build without Rerun.
+#[cfg(not(feature = "rerun"))]
+pub const NO_RERUN: &str = "recording is not available: this build of drape has the `rerun` feature off";
 
 /// The flow-slice output of the sim thread.
 struct FlowState {
@@ -415,11 +352,12 @@ struct FlowState {
     cost_s: f64,
 }
 
-/// The state the sim thread owns. Reached only through [`Runner::call`].
-pub struct Sim {
-    /// The running scene. Jobs may read it freely; jobs that change the
-    /// state should go through the methods below so frames and stats follow.
-    pub session: Session,
+/// The state the sim thread owns. Reached only through [`Command`]s.
+struct Sim {
+    /// The running scene.
+    session: Session,
+    /// Its fixed description (`GET /api/scene`).
+    info: Arc<SceneInfo>,
     running: bool,
     pacing: Pacing,
     frames_tx: watch::Sender<Arc<Published>>,
@@ -448,6 +386,8 @@ pub struct Sim {
     #[cfg(not(feature = "rerun"))]
     recording: Option<std::convert::Infallible>,
     record_error: Option<String>,
+    /// Why the last recording stopped by itself (its size cap), if it did.
+    record_stopped: Option<String>,
     quit: bool,
 }
 
@@ -490,27 +430,29 @@ impl Stats {
             flow_slice_cost_s: 0.0,
             recording: None,
             record_error: None,
+            record_stopped: None,
         }
     }
 }
 
 impl Sim {
-    /// The thread's loop: every pending job first, then one chunk of steps
-    /// or a due frame; waits for jobs only when there is nothing to step.
-    fn run(&mut self, rx: mpsc::Receiver<Job>) {
+    /// The thread's loop: every pending command first, then one chunk of
+    /// steps or a due frame; waits for commands only when there is nothing
+    /// to step.
+    fn run(&mut self, rx: mpsc::Receiver<Command>) {
         use mpsc::RecvTimeoutError::{Disconnected, Timeout};
         while !self.quit {
             if !self.running {
                 // Paused: nothing to do until someone asks.
                 match rx.recv() {
-                    Ok(job) => job(self),
+                    Ok(cmd) => self.handle(cmd),
                     Err(_) => break,
                 }
                 continue;
             }
             match rx.try_recv() {
-                Ok(job) => {
-                    job(self);
+                Ok(cmd) => {
+                    self.handle(cmd);
                     continue;
                 }
                 Err(mpsc::TryRecvError::Disconnected) => break,
@@ -519,13 +461,113 @@ impl Sim {
             let wait = self.advance();
             if !wait.is_zero() {
                 match rx.recv_timeout(wait) {
-                    Ok(job) => job(self),
+                    Ok(cmd) => self.handle(cmd),
                     Err(Timeout) => {}
                     Err(Disconnected) => break,
                 }
             }
         }
         let _ = self.finish_recording();
+    }
+
+    /// Runs one command between two chunks of steps. The stats watch is
+    /// refreshed before the reply goes out, so a caller that reads
+    /// `GET /api/stats` after its answer sees the change.
+    fn handle(&mut self, cmd: Command) {
+        /// Refreshes the stats, then answers (a caller that went away only
+        /// loses its answer).
+        fn answer<T>(sim: &mut Sim, reply: Reply<T>, value: T) {
+            sim.refresh_stats();
+            let _ = reply.send(value);
+        }
+        match cmd {
+            Command::Scene(r) => {
+                let v = self.scene_reply();
+                answer(self, r, v);
+            }
+            Command::Params(r) => {
+                let v = self.params_reply();
+                answer(self, r, v);
+            }
+            Command::SetParams(up, r) => {
+                let v = self.set_params(&up);
+                answer(self, r, v);
+            }
+            Command::Play(pacing, r) => {
+                let v = self.play(pacing);
+                answer(self, r, v);
+            }
+            Command::Pause(r) => {
+                self.pause();
+                answer(self, r, ());
+            }
+            Command::Reset(r) => {
+                self.reset();
+                answer(self, r, ());
+            }
+            Command::Step(n, r) => {
+                let v = self.step(n);
+                answer(self, r, v);
+            }
+            Command::Load(new, r) => {
+                let recording_stopped = self.load(*new);
+                let scene = self.scene_reply();
+                answer(
+                    self,
+                    r,
+                    Loaded {
+                        scene,
+                        recording_stopped,
+                    },
+                );
+            }
+            Command::StartRecording(to, max_bytes, r) => {
+                let v = self.start_recording(to, max_bytes);
+                answer(self, r, v);
+            }
+            Command::StopRecording(r) => {
+                let v = self.stop_recording();
+                answer(self, r, v);
+            }
+            Command::Clock(r) => {
+                let v = self.clock();
+                let _ = r.send(v);
+            }
+            Command::Quit => self.quit = true,
+        }
+    }
+
+    fn params_reply(&self) -> ParamsReply {
+        let w = &self.session.world;
+        ParamsReply {
+            params: w.params,
+            omega_max: w.omega_max(),
+            dt_limit: w.dt_limit(),
+        }
+    }
+
+    fn scene_reply(&self) -> SceneReply {
+        SceneReply {
+            scene_gen: self.session.scene_gen,
+            info: self.info.clone(),
+            bounds: crate::sim::mesh::bounds_of(&self.session.world.state.x),
+            stages: self.session.stages(),
+            params: self.params_reply(),
+        }
+    }
+
+    fn clock(&self) -> SimClock {
+        let sched_ns = std::fs::read_to_string("/proc/thread-self/schedstat")
+            .ok()
+            .and_then(|st| {
+                let mut f = st.split_whitespace().map(|v| v.parse::<u64>().ok());
+                Some((f.next()??, f.next()??))
+            });
+        SimClock {
+            steps: self.session.world.state.step,
+            at: Instant::now(),
+            sched_ns,
+        }
     }
 
     /// While playing: publishes the frame if it is due, else steps one chunk
@@ -672,6 +714,8 @@ impl Sim {
             step: frame.step,
             sim_time: frame.sim_time,
             bytes: Bytes::from(frame.encode()),
+            compact: Default::default(),
+            packed: Default::default(),
         };
         // `send_replace` works with or without receivers and never waits.
         self.frames_tx.send_replace(Arc::new(p));
@@ -750,20 +794,13 @@ impl Sim {
             flow_slice_cost_s: self.flow.cost_s,
             recording: self.recording_path(),
             record_error: self.record_error.clone(),
+            record_stopped: self.record_stopped.clone(),
         };
         self.stats_tx.send_replace(s);
     }
 
-    pub fn running(&self) -> bool {
-        self.running
-    }
-
-    pub fn pacing(&self) -> Pacing {
-        self.pacing
-    }
-
     /// Starts (or keeps) playing, optionally switching the pacing.
-    pub fn play(&mut self, pacing: Option<Pacing>) -> Result<(), SimError> {
+    fn play(&mut self, pacing: Option<Pacing>) -> Result<(), SimError> {
         if let Some(t) = self.session.world.trip {
             return Err(SimError::Unstable(t.to_string()));
         }
@@ -779,14 +816,14 @@ impl Sim {
         Ok(())
     }
 
-    pub fn pause(&mut self) {
+    fn pause(&mut self) {
         self.running = false;
         self.steps_per_second = 0.0;
         self.publish_now();
     }
 
     /// Manual stepping: `n` steps now, then a frame.
-    pub fn step(&mut self, n: u64) -> Result<u64, SimError> {
+    fn step(&mut self, n: u64) -> Result<u64, SimError> {
         if let Some(t) = self.session.world.trip {
             return Err(SimError::Unstable(t.to_string()));
         }
@@ -801,14 +838,14 @@ impl Sim {
     }
 
     /// Back to t = 0 with the current parameters; the guard is re-armed.
-    pub fn reset(&mut self) {
+    fn reset(&mut self) {
         self.session.reset();
         self.restart_clocks();
         self.publish_now();
     }
 
     /// Validates and applies a parameter change between two steps.
-    pub fn set_params(&mut self, up: &ParamsUpdate) -> Result<Params, ParamError> {
+    fn set_params(&mut self, up: &ParamsUpdate) -> Result<ParamsReply, ParamError> {
         let p = self.session.world.apply_params(up)?;
         #[cfg(feature = "rerun")]
         if let Some(r) = &mut self.recording {
@@ -818,15 +855,17 @@ impl Sim {
         // Δt sets the real-time period; the scheme and k the cost of a step.
         self.step_cost = None;
         self.reschedule();
-        Ok(p)
+        Ok(self.params_reply())
     }
 
     /// Replaces the running scene (built off-thread by the caller). Any
     /// recording of the old scene is finished first; returns its file.
-    pub fn load(&mut self, mut session: Session) -> Option<PathBuf> {
+    fn load(&mut self, new: NewScene) -> Option<PathBuf> {
+        let NewScene { mut session, info } = new;
         let finished = self.finish_recording().ok().flatten();
         session.scene_gen = self.session.scene_gen.wrapping_add(1);
         self.session = session;
+        self.info = info;
         self.step_cost = None;
         self.restart_clocks();
         self.publish_now();
@@ -848,11 +887,24 @@ impl Sim {
     /// leaves its reason in the stats (the simulation goes on).
     fn record(&mut self, frame: &Frame) {
         #[cfg(feature = "rerun")]
-        if let Some(r) = &mut self.recording
-            && let Err(e) = crate::run::sink::FrameSink::frame(&mut r.sink, &self.session, frame)
-        {
-            self.record_error = Some(e.to_string());
-            self.recording = None;
+        if let Some(r) = &mut self.recording {
+            if let Err(e) = crate::run::sink::FrameSink::frame(&mut r.sink, &self.session, frame) {
+                self.record_error = Some(e.to_string());
+                self.recording = None;
+                return;
+            }
+            // One `stat` per output frame; the writer thread lags the
+            // file by its queue, so the file may pass the cap by that much.
+            let size = std::fs::metadata(&r.path).map(|m| m.len()).unwrap_or(0);
+            if let Some(cap) = r.max_bytes
+                && size >= cap
+            {
+                let name = r.path.display().to_string();
+                if self.finish_recording().is_ok() {
+                    self.record_stopped =
+                        Some(format!("recording {name} stopped at the size cap ({cap} bytes)"));
+                }
+            }
         }
         #[cfg(not(feature = "rerun"))]
         let _ = frame;
@@ -874,26 +926,42 @@ impl Sim {
     /// Starts recording the running scene to `path` (chosen by the server,
     /// never by a client).
     #[cfg(feature = "rerun")]
-    pub fn start_recording(&mut self, path: PathBuf) -> Result<PathBuf, SimError> {
+    fn start_recording(&mut self, to: RecordTo, max_bytes: Option<u64>) -> Result<PathBuf, SimError> {
         if let Some(r) = &self.recording {
             return Err(SimError::AlreadyRecording(r.path.display().to_string()));
         }
+        let path = match to {
+            RecordTo::File(path) => path,
+            RecordTo::Folder(dir) => crate::serve::names::recording_path(&dir, &self.session.scene.name),
+        };
         let mut sink = crate::io::rerun::RerunSink::create(&path, &self.session)
             .map_err(|e| SimError::Sink(e.to_string()))?;
         let st = &self.session.world.state;
         sink.log_params(&self.session.world.params, st.t, st.step);
         self.record_error = None;
+        self.record_stopped = None;
         self.recording = Some(Recording {
             sink,
             path: path.clone(),
+            max_bytes,
         });
         Ok(path)
     }
 
     /// Stops the recording and flushes its file.
     #[cfg(feature = "rerun")]
-    pub fn stop_recording(&mut self) -> Result<PathBuf, SimError> {
+    fn stop_recording(&mut self) -> Result<PathBuf, SimError> {
         self.finish_recording()?.ok_or(SimError::NotRecording)
+    }
+
+    #[cfg(not(feature = "rerun"))]
+    fn start_recording(&mut self, _to: RecordTo, _max_bytes: Option<u64>) -> Result<PathBuf, SimError> {
+        Err(SimError::Sink(NO_RERUN.into()))
+    }
+
+    #[cfg(not(feature = "rerun"))]
+    fn stop_recording(&mut self) -> Result<PathBuf, SimError> {
+        Err(SimError::Sink(NO_RERUN.into()))
     }
 }
 

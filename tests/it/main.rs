@@ -4,9 +4,11 @@
 mod common;
 
 mod analysis;
+mod auth;
 mod cli;
 mod collision;
 mod fluid;
+mod fuzz;
 mod parachute;
 mod physics;
 #[cfg(feature = "rerun")]

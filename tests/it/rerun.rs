@@ -309,3 +309,65 @@ fn unwritable_path_is_a_clear_error_with_exit_code_2() {
         "{e}"
     );
 }
+
+/// `drape serve` stopped by SIGTERM while it records (`POST /api/record`)
+/// exits 0 and leaves a file `rerun rrd verify` accepts.
+#[test]
+fn sigterm_during_a_recording_leaves_a_verified_file() {
+    use std::io::{BufRead, BufReader};
+    let dir = scratch("sigterm");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_drape"))
+        .arg("serve")
+        .arg(repo().join("scenes/drum.json"))
+        .args(["--addr", "127.0.0.1:0", "--fast", "--recordings"])
+        .arg(&dir)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("drape serve starts");
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let first = lines.next().expect("a line").expect("text");
+    let addr = first
+        .strip_prefix("listening on http://")
+        .unwrap_or_else(|| panic!("first line: {first}"))
+        .to_string();
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let (status, body) = rt.block_on(async {
+        let r = reqwest::Client::new()
+            .post(format!("http://{addr}/api/record"))
+            .json(&serde_json::json!({"action": "start"}))
+            .send()
+            .await
+            .expect("record");
+        (r.status(), r.json::<Value>().await.unwrap())
+    });
+    assert_eq!(status, 200, "{body}");
+    let file = dir.join(body["file"].as_str().unwrap());
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let killed = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let t0 = std::time::Instant::now();
+    let exit = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            t0.elapsed().as_secs() < 60,
+            "drape serve did not stop within 60 s of SIGTERM"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    assert!(exit.success(), "exit status after SIGTERM: {exit}");
+    verify(&file);
+    let back = read_back(&file);
+    assert!(
+        back["rows"]["/cloth"].as_u64().unwrap_or(0) > 1,
+        "frames were recorded: {back}"
+    );
+}

@@ -16,6 +16,7 @@ use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::{MaybeTlsStream, WebSocketStream};
 
 use drape::run::frame::{self, Decoded};
+use drape::serve::command::Command;
 use drape::serve::sim_thread::{Pacing, RunnerOptions};
 use drape::serve::{self, Config, Server};
 
@@ -752,21 +753,14 @@ struct SimSample {
 }
 
 async fn sim_sample(h: &Harness) -> SimSample {
-    h.server
-        .runner
-        .call(|sim| {
-            let st = std::fs::read_to_string("/proc/thread-self/schedstat")
-                .expect("/proc/thread-self/schedstat (Linux)");
-            let mut f = st.split_whitespace().map(|v| v.parse::<u64>().expect("a number"));
-            SimSample {
-                steps: sim.session.world.state.step,
-                at: std::time::Instant::now(),
-                run_ns: f.next().expect("run time"),
-                wait_ns: f.next().expect("wait time"),
-            }
-        })
-        .await
-        .expect("sim thread")
+    let c = h.server.runner.request(Command::Clock).await.expect("sim thread");
+    let (run_ns, wait_ns) = c.sched_ns.expect("/proc/thread-self/schedstat (Linux)");
+    SimSample {
+        steps: c.steps,
+        at: c.at,
+        run_ns,
+        wait_ns,
+    }
 }
 
 /// What one window measured on one server.
@@ -1201,31 +1195,31 @@ async fn flow_slice_sampling_costs_little_against_the_solver() {
     let (_, scene) = h.get("/api/scene").await;
     let cells = &scene["fluid"]["cells"];
     let want = (cells[0].as_u64().unwrap() * cells[2].as_u64().unwrap()) as usize;
-    h.step(50).await; // warm-up: one fluid step
-    let (sample_s, step_s, steps, fluid, len) = h
-        .server
-        .runner
-        .call(|sim| {
-            let reps = 50;
-            let t = std::time::Instant::now();
-            let mut len = 0;
-            for _ in 0..reps {
-                len += std::hint::black_box(FlowSlice::sample(&sim.session))
-                    .map(|s| s.speed.len())
-                    .unwrap_or(0);
-            }
-            let sample_s = t.elapsed().as_secs_f64() / reps as f64;
-            let fluid_steps = |sim: &drape::serve::sim_thread::Sim| {
-                sim.session.coupling.as_ref().map_or(0, |c| c.totals.fluid_steps)
-            };
-            let f0 = fluid_steps(sim);
-            let t = std::time::Instant::now();
-            let rep = sim.session.step_n(100);
-            let step_s = t.elapsed().as_secs_f64();
-            (sample_s, step_s, rep.steps, fluid_steps(sim) - f0, len / reps)
-        })
-        .await
-        .unwrap();
+    // The same scene, stepped and sampled here: the ratio of the two costs
+    // is what matters, not which thread pays them.
+    let mut session = drape::run::session::Session::new(
+        drape::scene::load(&root().join("scenes/canopy_fixed.json")).expect("canopy_fixed loads"),
+    );
+    session.step_n(50); // warm-up: one fluid step
+    let (sample_s, step_s, steps, fluid, len) = {
+        let sim = &mut session;
+        let reps = 50;
+        let t = std::time::Instant::now();
+        let mut len = 0;
+        for _ in 0..reps {
+            len += std::hint::black_box(FlowSlice::sample(sim))
+                .map(|s| s.speed.len())
+                .unwrap_or(0);
+        }
+        let sample_s = t.elapsed().as_secs_f64() / reps as f64;
+        let fluid_steps =
+            |s: &drape::run::session::Session| s.coupling.as_ref().map_or(0, |c| c.totals.fluid_steps);
+        let f0 = fluid_steps(sim);
+        let t = std::time::Instant::now();
+        let rep = sim.step_n(100);
+        let step_s = t.elapsed().as_secs_f64();
+        (sample_s, step_s, rep.steps, fluid_steps(sim) - f0, len / reps)
+    };
     assert_eq!(len, want, "one sample per cell of the x–z plane");
     assert_eq!(steps, 100);
     let share = sample_s / FLOW_SLICE_PERIOD.as_secs_f64();
