@@ -269,7 +269,11 @@ fn decode_packed(b: &[u8]) -> Result<Decoded, DecodeError> {
     let mut at = 0usize; // nibble index
     let mut nibble = || {
         let byte = *body.get(at / 2)?;
-        let n = if at % 2 == 0 { byte & 15 } else { byte >> 4 };
+        let n = if at.is_multiple_of(2) {
+            byte & 15
+        } else {
+            byte >> 4
+        };
         at += 1;
         Some(n)
     };
@@ -296,7 +300,7 @@ fn decode_packed(b: &[u8]) -> Result<Decoded, DecodeError> {
         positions.push(lo[a] + q as f32 * grid);
     }
     // All nibbles used, but for one zero pad nibble after an odd count.
-    let pad_ok = at.div_ceil(2) == body.len() && (at % 2 == 0 || body[at / 2] >> 4 == 0);
+    let pad_ok = at.div_ceil(2) == body.len() && (at.is_multiple_of(2) || body[at / 2] >> 4 == 0);
     if !pad_ok {
         return Err(bad);
     }
