@@ -63,7 +63,12 @@ fn web_assets(web: &Path, out: &Path) -> String {
     let mut code = String::from("/// The web client: (URL path, bytes).\n");
     code.push_str("pub static WEB_ASSETS: &[(&str, &[u8])] = &[\n");
     for path in &client {
-        let rel = path.strip_prefix(web).unwrap_or(path).display().to_string().replace('\\', "/");
+        let rel = path
+            .strip_prefix(web)
+            .unwrap_or(path)
+            .display()
+            .to_string()
+            .replace('\\', "/");
         let mut source = path.clone();
         if rel == "index.html" && !embedded {
             // The page itself says what is missing.
@@ -174,11 +179,17 @@ fn import_specifiers(text: &str) -> Vec<String> {
 fn client_files(web: &Path) -> Vec<PathBuf> {
     let mut files = files_with_ext(web, &["html", "js", "css"]);
     let mut dirs: Vec<PathBuf> = std::fs::read_dir(web)
-        .map(|rd| rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_dir()).collect())
+        .map(|rd| {
+            rd.filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.is_dir())
+                .collect()
+        })
         .unwrap_or_default();
     dirs.sort();
     while let Some(d) = dirs.pop() {
-        if d.file_name().is_some_and(|n| n == "node_modules" || n.to_string_lossy().starts_with('.')) {
+        if d.file_name()
+            .is_some_and(|n| n == "node_modules" || n.to_string_lossy().starts_with('.'))
+        {
             continue;
         }
         files.extend(files_with_ext(&d, &["html", "js", "css"]));

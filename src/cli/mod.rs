@@ -170,6 +170,32 @@ struct ServeArgs {
     /// Allow cross-origin requests from this origin (CORS is off by default).
     #[arg(long)]
     cors_origin: Option<String>,
+    /// Control token for POST/PATCH (default: the DRAPE_TOKEN environment
+    /// variable; off loopback without either, one is generated and printed).
+    #[arg(long)]
+    token: Option<String>,
+    /// Whether watching (GET, /ws) needs the token too: open or token.
+    #[arg(long, default_value = "open", value_parser = ["open", "token"])]
+    viewers: String,
+    /// A host name besides the bound address that requests may use (Host
+    /// and Origin checks); repeat for several.
+    #[arg(long = "allow-host")]
+    allow_host: Vec<String>,
+    /// Behind a reverse proxy: honour X-Forwarded-Host/-For and require a token.
+    #[arg(long)]
+    behind_proxy: bool,
+    /// Largest recording file, MB.
+    #[arg(long, default_value_t = 1024)]
+    max_recording_mb: u64,
+    /// Largest total of the recordings folder, MB.
+    #[arg(long, default_value_t = 10240)]
+    max_recordings_total_mb: u64,
+    /// Most vertices of a scene loaded over the network.
+    #[arg(long, default_value_t = 250_000)]
+    max_scene_verts: usize,
+    /// Most WebSocket clients at once.
+    #[arg(long, default_value_t = 64)]
+    max_clients: usize,
 }
 
 #[derive(clap::Args, Debug)]

@@ -1,4 +1,4 @@
-//! `drape serve`: the live server until Ctrl-C.
+//! `drape serve`: the live server until SIGINT or SIGTERM.
 
 use super::{ServeArgs, bad};
 use crate::scene::builtin::{self, Catalog, SceneRef};
@@ -47,6 +47,16 @@ pub(super) fn cmd_serve(a: ServeArgs) -> anyhow::Result<()> {
     config.addr = a.addr;
     config.rrd = a.rrd;
     config.cors_origin = a.cors_origin;
+    config.access.token = a
+        .token
+        .or_else(|| std::env::var("DRAPE_TOKEN").ok().filter(|t| !t.is_empty()));
+    config.access.viewers = crate::serve::auth::Viewers::from_name(&a.viewers).unwrap_or_default();
+    config.access.allow_hosts = a.allow_host;
+    config.access.behind_proxy = a.behind_proxy;
+    config.limits.record_file_bytes = a.max_recording_mb.saturating_mul(1 << 20);
+    config.limits.record_total_bytes = a.max_recordings_total_mb.saturating_mul(1 << 20);
+    config.limits.scene_max_verts = a.max_scene_verts;
+    config.limits.max_ws_clients = a.max_clients;
     config.recordings_dir = a.recordings;
     config.web_dir = a.web;
     config.runner.running = !a.paused;
@@ -62,10 +72,13 @@ pub(super) fn cmd_serve(a: ServeArgs) -> anyhow::Result<()> {
         // Tests and scripts read this line to learn the port.
         let mut out = std::io::stdout().lock();
         writeln!(out, "listening on http://{}", server.addr)?;
+        if let Some(url) = server.control_url() {
+            writeln!(out, "control (keep it private): {url}")?;
+        }
         out.flush()?;
         drop(out);
-        tokio::signal::ctrl_c().await?;
-        tracing::info!("Ctrl-C: shutting down");
+        crate::serve::shutdown_signal().await;
+        tracing::info!("SIGINT/SIGTERM: shutting down");
         server.shutdown().await?;
         Ok(())
     })

@@ -4,9 +4,11 @@
 mod common;
 
 mod analysis;
+mod auth;
 mod cli;
 mod collision;
 mod fluid;
+mod fuzz;
 mod install;
 mod parachute;
 mod physics;

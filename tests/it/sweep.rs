@@ -229,7 +229,11 @@ fn a_failed_variant_is_reported_with_its_error_and_the_others_finish() {
     // Fixed, the next run does only that variant.
     std::fs::remove_dir(out.join("results").join(format!("{bad_id}.obj"))).unwrap();
     let o = sweep(&["run", sp, "--out", op]);
-    assert!(text(&o).contains("ran 1, skipped 3 (already done), failed 0"), "{}", text(&o));
+    assert!(
+        text(&o).contains("ran 1, skipped 3 (already done), failed 0"),
+        "{}",
+        text(&o)
+    );
     assert!(!out.join("results").join(format!("{bad_id}.error.json")).exists());
 }
 

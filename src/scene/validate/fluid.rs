@@ -112,7 +112,10 @@ fn flow_params(ctx: &Ctx, f: &FluidFile) -> Result<FluidParams, SceneError> {
             None | Some("fft") => crate::fluid::PressureSolver::Fft,
             Some("pcg") => crate::fluid::PressureSolver::Pcg,
             Some(s) => {
-                return Err(ctx.err("fluid.pressure", format!("expected \"fft\" or \"pcg\", got \"{s}\"")));
+                return Err(ctx.err(
+                    "fluid.pressure",
+                    format!("expected \"fft\" or \"pcg\", got \"{s}\""),
+                ));
             }
         },
         pressure_tol: f.pressure_tol.unwrap_or(d.pressure_tol),
