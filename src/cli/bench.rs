@@ -1,13 +1,16 @@
 //! `drape bench work-precision`: error vs wall time per scheme over a Δt
 //! sweep; CSV + log–log PNG + a table or one JSON object.
+//! `drape bench live`: every shipped scene headless, its real-time factor
+//! and the stages it runs (`study::live`); a table or one JSON array.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use serde::Serialize;
 
 use super::{MaybeInf, WpArgs, bad, create_dir, load_scene, parse_schemes, print_json, set_threads};
 use crate::io::plot::{Series, plot_lines};
 use crate::sim::integrate::Scheme;
+use crate::study::live::{self, LiveRow, StepChoice};
 use crate::study::work_precision::{self, WorkPrecision, WpPoint};
 
 /// The error the "cheapest" line is quoted at.
@@ -261,4 +264,222 @@ fn print_table(pts: &[WpPoint], fits: &[(Scheme, f64, f64)], best: Option<WpPoin
         );
     }
     println!();
+}
+
+// ------------------------------------------------------------ bench live
+
+/// `drape bench live`: each shipped scene headless, its real-time factor
+/// and the stages it runs.
+#[derive(clap::Args, Debug)]
+pub(super) struct LiveArgs {
+    /// Simulated time of every scene's run, s (default: the scene's own
+    /// duration up to 2 s; scenes with a fluid 0.05 s).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Scene names (comma-separated; default: every scene in the folder).
+    #[arg(long, value_delimiter = ',')]
+    scenes: Vec<String>,
+    /// The folder the scenes are read from.
+    #[arg(long, default_value = "scenes")]
+    scene_dir: PathBuf,
+    /// Worker threads for the force kernel (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Print one JSON array (one object per scene) on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// One element of `drape bench live --json`.
+#[derive(Debug, Serialize)]
+struct LiveReport {
+    scene: String,
+    file: String,
+    vertices: usize,
+    springs: usize,
+    scheme: &'static str,
+    /// How Δt was chosen: `dt`, `omega_dt` or `tolerance`.
+    step_choice: &'static str,
+    /// The tolerance of scheme "auto".
+    tolerance: Option<f64>,
+    /// Why the run uses its scheme and Δt, in words.
+    why: String,
+    omega_dt: f64,
+    /// s.
+    dt: f64,
+    /// Simulated time asked for, s.
+    duration: f64,
+    /// Set when the default duration was shortened from the scene's own.
+    duration_note: Option<String>,
+    fps: f64,
+    steps: u64,
+    frames: u64,
+    /// Simulated time reached, s.
+    sim_time: f64,
+    /// Wall time of the run (frames at output rate included), s.
+    wall_s: f64,
+    /// Real-time factor sim_time / wall_s.
+    rtf: MaybeInf,
+    spring_evals_per_s: f64,
+    stages: Vec<String>,
+    fluid: bool,
+    /// Headless real-time factor wanted (cloth scenes only).
+    target_rtf: Option<f64>,
+    meets_target: Option<bool>,
+    stable: bool,
+    /// `release` or `debug` (the numbers of a debug build are not the product's).
+    build: &'static str,
+    threads: usize,
+}
+
+fn build_kind() -> &'static str {
+    if cfg!(debug_assertions) {
+        "debug"
+    } else {
+        "release"
+    }
+}
+
+impl From<&LiveRow> for LiveReport {
+    fn from(r: &LiveRow) -> Self {
+        Self {
+            scene: r.scene.clone(),
+            file: r.path.display().to_string(),
+            vertices: r.vertices,
+            springs: r.springs,
+            scheme: r.scheme.name(),
+            step_choice: r.step_choice.name(),
+            tolerance: match r.step_choice {
+                StepChoice::Tolerance(t) => Some(t),
+                _ => None,
+            },
+            why: r.step_choice.why(r.scheme, r.omega_dt),
+            omega_dt: r.omega_dt,
+            dt: r.dt,
+            duration: r.length.duration,
+            duration_note: r.length.note.clone(),
+            fps: r.fps,
+            steps: r.steps,
+            frames: r.frames,
+            sim_time: r.sim_time,
+            wall_s: r.wall_s,
+            rtf: r.rtf().into(),
+            spring_evals_per_s: r.spring_evals_per_s,
+            stages: r.stages.clone(),
+            fluid: r.fluid,
+            target_rtf: r.target(),
+            meets_target: r.meets_target(),
+            stable: r.stable,
+            build: build_kind(),
+            threads: rayon::current_num_threads(),
+        }
+    }
+}
+
+pub(super) fn cmd_live(a: LiveArgs) -> anyhow::Result<()> {
+    set_threads(a.threads)?;
+    if let Some(d) = a.duration
+        && !(d.is_finite() && d > 0.0)
+    {
+        return Err(bad(format!("--duration: must be a finite number > 0 (got {d})")));
+    }
+    if let Some(n) = a.scenes.iter().find(|n| n.trim().is_empty()) {
+        return Err(bad(format!("--scenes: empty scene name in the list ('{n}')")));
+    }
+    let paths = live::scene_paths(&a.scene_dir, &a.scenes).map_err(|e| {
+        let flag = match e {
+            live::LiveError::UnknownScene { .. } => "--scenes",
+            _ => "--scene-dir",
+        };
+        bad(format!("{flag}: {e}"))
+    })?;
+    // Every scene is loaded (and so validated) before the first runs.
+    let scenes = paths
+        .iter()
+        .map(|p| crate::scene::load(p).map_err(|e| bad(e.to_string())))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    if !a.json {
+        println!(
+            "headless real time per scene ({} build, {} threads); target ≥ {}× for scenes without a fluid",
+            build_kind(),
+            rayon::current_num_threads(),
+            live::TARGET_RTF
+        );
+        print_live_header();
+    }
+    let mut rows = Vec::with_capacity(scenes.len());
+    for (path, scene) in paths.iter().zip(scenes) {
+        let length = live::run_length(&scene, a.duration);
+        let row = live::measure(path, scene, length)?;
+        if !a.json {
+            print_live_row(&row);
+        }
+        rows.push(row);
+    }
+    if a.json {
+        return print_json(&rows.iter().map(LiveReport::from).collect::<Vec<_>>());
+    }
+    print_live_notes(&rows);
+    Ok(())
+}
+
+fn print_live_header() {
+    println!(
+        "{:<24} {:>6} {:<16} {:>7} {:>10} {:>7} {:>7} {:>8} {:>7} {:>10} {:<6} stages",
+        "scene", "verts", "scheme", "ωΔt", "Δt s", "steps", "sim s", "wall s", "RT ×", "springs/s", "target"
+    );
+}
+
+fn print_live_row(r: &LiveRow) {
+    let target = match r.meets_target() {
+        None => "-",
+        Some(true) => "yes",
+        Some(false) => "NO",
+    };
+    println!(
+        "{:<24} {:>6} {:<16} {:>7.3} {:>10.3e} {:>7} {:>7.3} {:>8.3} {:>7.2} {:>10.2e} {:<6} {}",
+        r.scene,
+        r.vertices,
+        r.scheme.name(),
+        r.omega_dt,
+        r.dt,
+        r.steps,
+        r.sim_time,
+        r.wall_s,
+        r.rtf(),
+        r.spring_evals_per_s,
+        target,
+        r.stages.join(",")
+    );
+    // Flush row by row: a full report takes minutes.
+    let _ = std::io::Write::flush(&mut std::io::stdout());
+}
+
+/// Shortened durations, step choices other than the scene's ωΔt, unstable
+/// runs, and the count of scenes meeting the target.
+fn print_live_notes(rows: &[LiveRow]) {
+    for r in rows {
+        if let Some(n) = &r.length.note {
+            println!("  {}: ran {n}", r.scene);
+        }
+        if r.step_choice != StepChoice::OmegaDt {
+            println!("  {}: {}", r.scene, r.step_choice.why(r.scheme, r.omega_dt));
+        }
+        if !r.stable {
+            println!(
+                "  {}: UNSTABLE, the guard stopped the run at t = {:.4} s",
+                r.scene, r.sim_time
+            );
+        }
+    }
+    let with_target: Vec<_> = rows.iter().filter(|r| r.target().is_some()).collect();
+    let met = with_target
+        .iter()
+        .filter(|r| r.meets_target() == Some(true))
+        .count();
+    println!(
+        "  {met} of {} scenes without a fluid reach {}× real time headless",
+        with_target.len(),
+        live::TARGET_RTF
+    );
 }

@@ -103,6 +103,9 @@ struct BenchArgs {
 enum BenchCmd {
     /// Error vs wall time per scheme over a Δt sweep; CSV + log–log PNG.
     WorkPrecision(WpArgs),
+    /// Every shipped scene headless: real-time factor, spring evaluations
+    /// per second, the stages its step runs, and whether it keeps real time.
+    Live(bench::LiveArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -237,6 +240,7 @@ pub fn main() -> ExitCode {
         Cmd::Stress(a) => stress::cmd_stress(a),
         Cmd::Bench(a) => match a.what {
             BenchCmd::WorkPrecision(w) => bench::cmd_work_precision(w),
+            BenchCmd::Live(l) => bench::cmd_live(l),
         },
     };
     match res {

@@ -197,11 +197,7 @@ impl From<&YoungsModulus> for YoungsReport {
 
 /// Spring evaluations per second of wall time over the run.
 fn evals_per_s(session: &Session, s: &RunSummary) -> f64 {
-    if s.wall_s > 0.0 {
-        s.evals as f64 * session.world.topo.springs.len() as f64 / s.wall_s
-    } else {
-        0.0
-    }
+    s.spring_evals_per_s(session.world.topo.springs.len())
 }
 
 fn run_report(session: &Session, s: &RunSummary, youngs: Option<&YoungsModulus>) -> RunReport {

@@ -23,9 +23,9 @@ pub(super) fn cmd_run(a: RunArgs) -> anyhow::Result<()> {
             if !(d.is_finite() && d > 0.0) {
                 return Err(bad(format!("--duration: must be a finite number > 0 (got {d})")));
             }
-            (d / p.dt).round().max(1.0) as u64
+            headless::steps_for(d, p.dt)
         }
-        (None, None) => (session.scene.duration / p.dt).round().max(1.0) as u64,
+        (None, None) => headless::steps_for(session.scene.duration, p.dt),
     };
     let mut sinks = open_sinks(&session, &a, steps as f64 * p.dt)?;
     // Check the OBJ path is writable before a long run.

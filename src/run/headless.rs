@@ -34,6 +34,25 @@ pub struct RunSummary {
     pub chute: Option<ChuteSummary>,
 }
 
+impl RunSummary {
+    /// Spring evaluations per second of wall time over the run (force
+    /// evaluations × springs / wall_s; 0 when no time was measured).
+    pub fn spring_evals_per_s(&self, springs: usize) -> f64 {
+        if self.wall_s > 0.0 {
+            self.evals as f64 * springs as f64 / self.wall_s
+        } else {
+            0.0
+        }
+    }
+}
+
+/// The number of steps of size `dt` that covers `duration` simulated
+/// seconds (rounded, at least one): how `drape run --duration` and the
+/// scene's own duration turn into a step count.
+pub fn steps_for(duration: f64, dt: f64) -> u64 {
+    (duration / dt).round().max(1.0) as u64
+}
+
 /// Runs `steps` steps, emitting a frame to every sink at output rate (and
 /// one at the start and one at the end). `progress(done)` is called at
 /// output rate. Stops early when the guard trips.

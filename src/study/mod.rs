@@ -1,6 +1,7 @@
 //! Numerical studies built on runs: drum spectra, stability stress tests,
-//! work–precision, and measurements (Young's modulus).
+//! work–precision, measurements (Young's modulus), and the real-time report.
 
+pub mod live;
 pub mod measure;
 pub mod spectrum;
 pub mod stress;

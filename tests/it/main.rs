@@ -7,6 +7,7 @@ mod analysis;
 mod cli;
 mod collision;
 mod fluid;
+mod live;
 mod parachute;
 mod physics;
 #[cfg(feature = "rerun")]
