@@ -5,7 +5,10 @@
 use std::process::Command;
 
 fn drape_json(args: &[&str]) -> serde_json::Value {
-    let out = Command::new(env!("CARGO_BIN_EXE_drape")).args(args).output().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_drape"))
+        .args(args)
+        .output()
+        .unwrap();
     assert!(
         out.status.success(),
         "drape {args:?} failed: {}",
@@ -16,13 +19,23 @@ fn drape_json(args: &[&str]) -> serde_json::Value {
 }
 
 fn f(v: &serde_json::Value, key: &str) -> f64 {
-    v[key].as_f64().unwrap_or_else(|| panic!("{key} is not a number in {v}"))
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{key} is not a number in {v}"))
 }
 
 #[test]
 fn live_report_rows_agree_with_drape_run() {
     let scenes = ["youngs_modulus", "wrinkle"];
-    let v = drape_json(&["bench", "live", "--scenes", &scenes.join(","), "--duration", "0.05", "--json"]);
+    let v = drape_json(&[
+        "bench",
+        "live",
+        "--scenes",
+        &scenes.join(","),
+        "--duration",
+        "0.05",
+        "--json",
+    ]);
     let rows = v.as_array().expect("a JSON array");
     assert_eq!(rows.len(), scenes.len());
     for (row, name) in rows.iter().zip(scenes) {
@@ -35,7 +48,10 @@ fn live_report_rows_agree_with_drape_run() {
         assert_eq!(steps, ((0.05 / dt).round() as u64).max(1), "{row}");
         assert!((sim_time - steps as f64 * dt).abs() < 1e-9, "{row}");
         assert_eq!(row["duration"], 0.05);
-        assert!(row["duration_note"].is_null(), "an explicit duration is not a shortened default");
+        assert!(
+            row["duration_note"].is_null(),
+            "an explicit duration is not a shortened default"
+        );
         let stages = row["stages"].as_array().unwrap();
         assert!(!stages.is_empty(), "{row}");
         assert_eq!(row["fluid"], false);
@@ -43,7 +59,12 @@ fn live_report_rows_agree_with_drape_run() {
         assert_eq!(row["meets_target"], rtf >= 1.5, "{row}");
         assert_eq!(row["stable"], true);
         assert_eq!(row["step_choice"], "omega_dt");
-        assert!(row["why"].as_str().unwrap().contains(row["scheme"].as_str().unwrap()));
+        assert!(
+            row["why"]
+                .as_str()
+                .unwrap()
+                .contains(row["scheme"].as_str().unwrap())
+        );
         let evals_per_s = f(row, "spring_evals_per_s");
         assert!(evals_per_s > 0.0, "{row}");
 
@@ -51,7 +72,9 @@ fn live_report_rows_agree_with_drape_run() {
         // and stages (the timings differ run to run).
         let path = format!("scenes/{name}.json");
         let run = drape_json(&["run", &path, "--duration", "0.05", "--json"]);
-        for key in ["vertices", "springs", "scheme", "dt", "steps", "stages", "omega_dt", "frames"] {
+        for key in [
+            "vertices", "springs", "scheme", "dt", "steps", "stages", "omega_dt", "frames",
+        ] {
             assert_eq!(row[key], run[key], "{name}: {key} differs from drape run");
         }
         assert_eq!(row["sim_time"], run["sim_time"]);
@@ -73,6 +96,9 @@ fn live_report_rejects_bad_flags_with_exit_2() {
             .unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
-        assert!(err.contains(needle) && err.lines().count() == 1, "{args:?}: {err}");
+        assert!(
+            err.contains(needle) && err.lines().count() == 1,
+            "{args:?}: {err}"
+        );
     }
 }
