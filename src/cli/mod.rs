@@ -114,6 +114,9 @@ struct BenchArgs {
 enum BenchCmd {
     /// Error vs wall time per scheme over a Δt sweep; CSV + log–log PNG.
     WorkPrecision(WpArgs),
+    /// Every shipped scene headless: real-time factor, spring evaluations
+    /// per second, the stages its step runs, and whether it keeps real time.
+    Live(bench::LiveArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -287,6 +290,7 @@ pub fn main() -> ExitCode {
         Cmd::Stress(a) => stress::cmd_stress(a),
         Cmd::Bench(a) => match a.what {
             BenchCmd::WorkPrecision(w) => bench::cmd_work_precision(w),
+            BenchCmd::Live(l) => bench::cmd_live(l),
         },
         Cmd::Scenes(a) => scenes::cmd_scenes(a),
         Cmd::Sweep(a) => sweep::cmd_sweep(a),

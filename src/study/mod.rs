@@ -1,6 +1,8 @@
 //! Numerical studies built on runs: drum spectra, stability stress tests,
-//! work–precision, measurements (Young's modulus), and parameter sweeps.
+//! work–precision, measurements (Young's modulus), parameter sweeps, and the
+//! real-time report of the shipped scenes.
 
+pub mod live;
 pub mod measure;
 pub mod spectrum;
 pub mod stress;

@@ -10,6 +10,7 @@ mod collision;
 mod fluid;
 mod fuzz;
 mod install;
+mod live;
 mod parachute;
 mod physics;
 #[cfg(feature = "rerun")]
