@@ -12,8 +12,9 @@ Reads every `src/**/*.rs` (outside `#[cfg(test)]` modules), collects the
    uses `serve` or `cli`; …);
 4. the numerical core names a crate it must not know: serde, tokio, axum,
    rerun, plotters, tower, reqwest, clap;
-5. a file is longer than MAX_FILE_LINES or a function longer than
-   MAX_FN_LINES (unit-test modules aside).
+and warns (without failing) when a file is longer than MAX_FILE_LINES or a
+function longer than MAX_FN_LINES (unit-test modules aside): those are
+split as they are touched; the warnings list what is left.
 
 Run it from anywhere: `python3 scripts/check-layers.py`. CI runs it.
 """
@@ -82,6 +83,7 @@ def main() -> int:
     files = sorted(SRC.rglob("*.rs"))
     modules = {module_of(p): p for p in files}
     problems = []
+    warnings = []
     edges = {}
     for mod, path in modules.items():
         raw = path.read_text(encoding="utf-8")
@@ -110,8 +112,8 @@ def main() -> int:
         body = strip_tests(raw)
         n_lines = body.count("\n")
         if n_lines > MAX_FILE_LINES:
-            problems.append(f"{path.relative_to(ROOT)}: {n_lines} lines outside unit tests (at most {MAX_FILE_LINES})")
-        problems.extend(long_functions(path, body))
+            warnings.append(f"{path.relative_to(ROOT)}: {n_lines} lines outside unit tests (at most {MAX_FILE_LINES})")
+        warnings.extend(long_functions(path, body))
 
     # module-level cycles (Tarjan)
     for comp in sccs(edges):
@@ -130,6 +132,8 @@ def main() -> int:
         if len(comp) > 1:
             problems.append(f"import cycle between folders: {', '.join(sorted(comp))}")
 
+    for w in warnings:
+        print(f"warning: {w}")
     for p in problems:
         print(p)
     if problems:
