@@ -1,7 +1,7 @@
 // drape web client, the entry point: connects the WebSocket stream to the
 // view and the panel. Modules (web/js/, no bundler, behind the page's
 // import map):
-//   wire.js    the binary frames (kind 1 f32, kind 2 compact), decoded
+//   wire.js    the binary frames (kind 1 f32, 2 compact, 3 packed), decoded
 //   access.js  the control token and the view-only state
 //   api.js     the REST client
 //   view.js    three.js: cloth, curves, obstacles, camera

@@ -1,13 +1,23 @@
 // Unit tests of the web client's pure modules under node (no browser):
-// the frame decoder (kind 1 and the compact kind 2), the token and
+// the frame decoder (kind 1, the compact kind 2 and the packed kind 3),
+// the token and
 // WebSocket URL handling, the Step button's step count and the real-time
 // badge's text. `node --test tests/browser/wire.test.mjs` runs them alone;
 // run.mjs imports this file so the browser test run includes them.
 
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
-import { encodeCompact, encodePositions, kind1ToCompact } from './compact.mjs';
-import { decodeHeader, decodePositions, compactBounds, HEADER_COMPACT, Q_MAX } from '../../web/js/wire.js';
+import { encodeCompact, encodePacked, encodePositions, kind1ToCompact, kind1ToPacked, PACKED_STEP } from './compact.mjs';
+import {
+  decodeHeader,
+  decodePositions,
+  compactBounds,
+  packedGrid,
+  HEADER_COMPACT,
+  HEADER_PACKED,
+  MAX_PACKED_NIBBLES,
+  Q_MAX,
+} from '../../web/js/wire.js';
 import { mayControl, splitToken, wsUrl } from '../../web/js/access.js';
 import { stepsPerFrame, MAX_MANUAL_STEPS } from '../../web/js/state.js';
 import { choiceText, realTimeText, recordingText, stepChoice } from '../../web/js/stats.js';
@@ -104,11 +114,150 @@ test('wire: broken frames are refused, not half-read', () => {
   const k1 = encodePositions({ sceneGen: 1, step: 1, simTime: 0 }, new Float32Array(9));
   assert.equal(decodeHeader(k1.slice(0, k1.byteLength - 4)), null, 'truncated kind-1 frame');
   const unknown = k1.slice(0);
-  new DataView(unknown).setUint32(0, 3, true);
+  new DataView(unknown).setUint32(0, 4, true);
   assert.equal(decodeHeader(unknown), null, 'unknown kind');
   const h = decodeHeader(k1);
   assert.throws(() => decodePositions(k1, h, new Float32Array(3)), RangeError);
   assert.equal(decodeHeader('not a buffer'), null);
+});
+
+// ------------------------------------------------------------ kind 3
+
+/** The bytes of a kind-3 frame with `nibbles` as its body (after `nVerts`). */
+function packedFrame(nVerts, bodyBytes, { origin = [0, 0, 0], grid = 0.5 } = {}) {
+  const buf = new ArrayBuffer(HEADER_PACKED + bodyBytes.length);
+  const dv = new DataView(buf);
+  dv.setUint32(0, 3, true);
+  dv.setUint32(4, 4, true);
+  dv.setBigUint64(8, 77n, true);
+  dv.setFloat64(16, 0.125, true);
+  dv.setUint32(24, nVerts, true);
+  origin.forEach((v, a) => dv.setFloat32(28 + 4 * a, v, true));
+  dv.setFloat32(40, grid, true);
+  new Uint8Array(buf, HEADER_PACKED).set(bodyBytes);
+  return buf;
+}
+
+test('wire: packed frames: the golden bytes of the server encoder decode', () => {
+  // The golden frame of src/run/frame.rs (packed_golden_bytes_error_bound_and_size):
+  // vertices (0,0,0) and (1,0,0), grid f32(1.125e-4).
+  const buf = encodePacked({ sceneGen: 1, step: 2, simTime: 0.5 }, [0, 0, 0, 1, 0, 0]);
+  const grid = Math.fround(1.125e-4);
+  const expect = [
+    [3, 0, 0, 0],
+    [1, 0, 0, 0],
+    [2, 0, 0, 0, 0, 0, 0, 0],
+    Array.from(new Uint8Array(Float64Array.of(0.5).buffer)),
+    [2, 0, 0, 0],
+    new Array(12).fill(0),
+    Array.from(new Uint8Array(Float32Array.of(grid).buffer)),
+    [0x00, 0xa0, 0xde, 0x4a, 0x00],
+  ].flat();
+  assert.deepEqual(Array.from(new Uint8Array(buf)), expect, 'the reference encoder writes the server bytes');
+  const { h, pos } = decode(buf);
+  assert.deepEqual(h, { kind: 3, sceneGen: 1, step: 2, simTime: 0.5, nVerts: 2 });
+  assert.deepEqual(packedGrid(buf), { origin: [0, 0, 0], grid });
+  // x = 8889 · grid, within half a grid step of 1.
+  assert.equal(pos[3], Math.fround(8889 * grid));
+  assert.ok(Math.abs(pos[3] - 1) <= grid / 2);
+  assert.deepEqual([pos[0], pos[1], pos[2], pos[4], pos[5]], [0, 0, 0, 0, 0]);
+});
+
+test('wire: packed frames: hand-built varints, negative residuals and the prediction', () => {
+  // One axis of interest (x); y, z stay at q = 0 (zig-zag 0, one nibble each).
+  // x: q = 3, 5, 6 → residuals 3, 5 − 6 = −1, 6 − (10 − 3) = −1
+  //   → zig-zag 6, 1, 1 → one nibble each.
+  // Nibbles in order: 6 0 0 | 1 0 0 | 1 0 0  (9: odd, so a zero pad nibble).
+  const nibbles = [6, 0, 0, 1, 0, 0, 1, 0, 0, 0];
+  const bytes = [];
+  for (let i = 0; i < nibbles.length; i += 2) bytes.push(nibbles[i] | (nibbles[i + 1] << 4));
+  const buf = packedFrame(3, bytes, { origin: [-1, 2, 0.5], grid: 0.25 });
+  const { h, pos } = decode(buf);
+  assert.deepEqual(h, { kind: 3, sceneGen: 4, step: 77, simTime: 0.125, nVerts: 3 });
+  assert.deepEqual(Array.from(pos), [-0.25, 2, 0.5, 0.25, 2, 0.5, 0.5, 2, 0.5]);
+  // A multi-nibble varint: zig-zag 100 = 0o144 → nibbles 4+8, 4+8, 1 → q = 50.
+  const big = packedFrame(1, [0x0c | (0x0c << 4), 0x01 | (0 << 4), 0x00], { grid: 1 });
+  assert.deepEqual(Array.from(decode(big).pos), [50, 0, 0]);
+  // A vertex count of 0: an empty body.
+  assert.deepEqual(Array.from(decode(packedFrame(0, [])).pos), []);
+});
+
+test('wire: packed frames: broken bodies are refused, not half-read', () => {
+  const ok = packedFrame(1, [0x00, 0x00]); // three zero nibbles and the pad
+  assert.ok(decodeHeader(ok));
+  assert.equal(decodeHeader(ok.slice(0, ok.byteLength - 1)), null, 'a value missing');
+  assert.equal(decodeHeader(ok.slice(0, 40)), null, 'shorter than the packed header');
+  assert.equal(decodeHeader(packedFrame(1, [0x00, 0x10])), null, 'a nonzero pad nibble');
+  assert.equal(decodeHeader(packedFrame(1, [0x00, 0x00, 0x00])), null, 'a byte too many');
+  assert.equal(decodeHeader(packedFrame(2, [0x00, 0x00])), null, 'fewer values than n_verts says');
+  assert.equal(decodeHeader(packedFrame(1, [0x08, 0x80])), null, 'a varint that runs past the end');
+  // The longest varint allowed, then one nibble longer.
+  const longest = (k) => {
+    const nib = [...new Array(k - 1).fill(9), 1, 0, 0];
+    if (nib.length % 2) nib.push(0);
+    const bytes = [];
+    for (let i = 0; i < nib.length; i += 2) bytes.push(nib[i] | (nib[i + 1] << 4));
+    return packedFrame(1, bytes, { grid: 1 });
+  };
+  const v = decode(longest(MAX_PACKED_NIBBLES));
+  // v = 1 + 1·8 + … + 1·8^16 (all ones): odd, so q = −(v + 1)/2, still exact.
+  const value = Array.from({ length: MAX_PACKED_NIBBLES }, (_, k) => 8 ** k).reduce((s, x) => s + x, 0);
+  assert.equal(v.pos[0], Math.fround(-(value + 1) / 2));
+  assert.equal(decodeHeader(longest(MAX_PACKED_NIBBLES + 1)), null, 'a varint over the limit');
+});
+
+test('wire: packed frames round-trip within half a grid step, ≤ 1e-4 of the diagonal', () => {
+  const rand = rng(29);
+  const cloth = [];
+  for (let j = 0; j < 129; j++) {
+    for (let i = 0; i < 129; i++) {
+      const [x, y] = [i / 128, j / 128];
+      cloth.push(x, y, 0.05 * Math.sin(3 * x) * Math.cos(2 * y));
+    }
+  }
+  const cases = [
+    ['one vertex', Float32Array.of(0.3, -2, 7)],
+    ['a flat square', Float32Array.from([0, 0, 0, 1, 0, 0, 0, 1, 0, 1, 1, 0])],
+    ['a waved 129² grid', Float32Array.from(cloth)],
+  ];
+  for (const [n, scale, offset] of [
+    [1801, 1, 0],
+    [3000, 50, -20],
+    [2000, 0.01, 100],
+  ]) {
+    const pos = new Float32Array(3 * n);
+    for (let i = 0; i < 3 * n; i++) pos[i] = offset + scale * (rand() - 0.5) * (1 + (i % 3));
+    cases.push([`a cloud of ${n}`, pos]);
+  }
+  for (const [name, pos] of cases) {
+    const buf = encodePacked({ sceneGen: 1, step: 10, simTime: 0.1 }, pos);
+    const { h, pos: out } = decode(buf);
+    assert.equal(h.nVerts, pos.length / 3);
+    const { origin, grid } = packedGrid(buf);
+    const lo = [0, 1, 2].map((a) => Math.min(...pos.filter((_, i) => i % 3 === a)));
+    const hi = [0, 1, 2].map((a) => Math.max(...pos.filter((_, i) => i % 3 === a)));
+    assert.deepEqual(origin, lo, `${name}: the origin is the box minimum`);
+    const diag = Math.hypot(...hi.map((v, a) => v - lo[a]));
+    if (diag > 0) assert.ok(Math.abs(grid / diag - PACKED_STEP) <= 1e-6 * PACKED_STEP, `${name}: grid ${grid}`);
+    let worst = 0;
+    for (let v = 0; v < pos.length; v += 3) {
+      let d2 = 0;
+      for (let a = 0; a < 3; a++) {
+        const err = Math.abs(out[v + a] - pos[v + a]);
+        // Half a grid step, plus the f32 rounding of the decoded value.
+        const bound = grid / 2 + 2 ** -24 * Math.max(Math.abs(pos[v + a]), Math.abs(lo[a]), Math.abs(hi[a]));
+        assert.ok(err <= bound, `${name} vertex ${v / 3} axis ${a}: error ${err} > ${bound}`);
+        d2 += err * err;
+      }
+      worst = Math.max(worst, Math.sqrt(d2));
+    }
+    if (diag > 0) assert.ok(worst <= 1e-4 * diag, `${name}: error ${worst / diag} of the diagonal`);
+  }
+  // The evenly spaced grid (what cloth meshes are) packs to ≥ 4× fewer bytes than kind 1.
+  const k1 = encodePositions({ sceneGen: 0, step: 0, simTime: 0 }, Float32Array.from(cloth));
+  const k3 = kind1ToPacked(k1);
+  assert.ok(k1.byteLength >= 4 * k3.byteLength, `kind 1 ${k1.byteLength} bytes vs packed ${k3.byteLength}`);
+  assert.equal(kind1ToPacked(k3), k3, 'anything but kind 1 is passed through');
 });
 
 test('access: the token is taken from the page URL, the rest of the URL kept', () => {
@@ -123,7 +272,9 @@ test('access: the token is taken from the page URL, the rest of the URL kept', (
 test('access: the WebSocket URL carries the frame kind and the token', () => {
   assert.equal(wsUrl('http://h:8080/', null), 'ws://h:8080/ws');
   assert.equal(wsUrl('https://h/?frame=compact', 't/1+'), 'wss://h/ws?frame=compact&token=t%2F1%2B');
-  assert.equal(wsUrl('http://h/?frame=f32', 'x'), 'ws://h/ws?token=x', 'only compact is asked for');
+  assert.equal(wsUrl('http://h/?frame=packed', null), 'ws://h/ws?frame=packed');
+  assert.equal(wsUrl('http://h/?frame=f32', 'x'), 'ws://h/ws?token=x', 'f32 is the default kind');
+  assert.equal(wsUrl('http://h/?frame=gzip', null), 'ws://h/ws', 'only kinds the server knows are asked for');
 });
 
 test('access: what a session answer says about control', () => {

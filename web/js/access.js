@@ -31,13 +31,16 @@ export function splitToken(href) {
 
 /**
  * The WebSocket URL for a page URL: same host, `ws:` or `wss:`, asking for
- * compact frames when the page URL says `frame=compact`, with the token.
+ * compact (kind 2) or packed (kind 3) frames when the page URL says
+ * `frame=compact` or `frame=packed` (anything else: the default f32 kind 1),
+ * with the token.
  */
 export function wsUrl(href, token) {
   const page = new URL(href);
   const url = new URL('/ws', page);
   url.protocol = page.protocol === 'https:' ? 'wss:' : 'ws:';
-  if (page.searchParams.get('frame') === 'compact') url.searchParams.set('frame', 'compact');
+  const frame = page.searchParams.get('frame');
+  if (frame === 'compact' || frame === 'packed') url.searchParams.set('frame', frame);
   if (token) url.searchParams.set('token', token);
   return url.href;
 }

@@ -9,7 +9,7 @@ export const client = {
   /** The scene's output rate (frames per second of simulated time). */
   fps: null,
   framesReceived: 0,
-  /** Kind of the last frame drawn: 1 (f32) or 2 (compact). */
+  /** Kind of the last frame drawn: 1 (f32), 2 (compact) or 3 (packed). */
   frameKind: null,
   lastStep: -1,
   lastSimTime: 0,
