@@ -4,20 +4,23 @@
 //   cargo build && (cd web && npm ci) && node --test tests/browser/run.mjs
 //
 // DRAPE_BIN overrides the server binary (default target/debug/drape);
-// CHROMIUM overrides the browser (default /usr/bin/chromium). Writes
-// docs/screenshot.png (the README's picture). The unit tests of the client's
-// pure modules (wire.test.mjs) run with these.
+// CHROMIUM overrides the browser (default /usr/bin/chromium). Every server
+// runs with a fresh, empty temporary folder as its working directory (no
+// scenes/, no web/ next to it: the scenes and the client come from the
+// binary, issue 19), removed at the end. Writes docs/screenshot.png (the
+// README's picture). The unit tests of the client's pure modules
+// (wire.test.mjs) run with these.
 
 import { test, before, after } from 'node:test';
 import assert from 'node:assert/strict';
 import { spawn } from 'node:child_process';
-import { mkdtempSync, rmSync, mkdirSync, writeFileSync } from 'node:fs';
+import { mkdtempSync, rmSync, mkdirSync, readdirSync, readFileSync, writeFileSync } from 'node:fs';
 import { createRequire } from 'node:module';
 import { tmpdir } from 'node:os';
 import path from 'node:path';
 import { fileURLToPath } from 'node:url';
-import { kind1ToCompact } from './compact.mjs';
-import { decodeHeader, decodePositions } from '../../web/js/wire.js';
+import { encodePacked, kind1ToCompact, readKind1 } from './compact.mjs';
+import { decodeHeader, decodePositions, packedGrid } from '../../web/js/wire.js';
 import { stepsPerFrame } from '../../web/js/state.js';
 import './wire.test.mjs';
 
@@ -35,14 +38,24 @@ let browser = null;
 let page = null;
 let userDataDir = null;
 const consoleErrors = [];
+/** The working directories of the servers started, removed at the end. */
+const serverDirs = [];
+
+/** A fresh, empty folder to start a server in. */
+function emptyDir() {
+  const d = mkdtempSync(path.join(tmpdir(), 'drape-cwd-'));
+  serverDirs.push(d);
+  return d;
+}
 
 /**
- * Starts `drape serve` (with `extra` flags), resolves with its base URL from
- * the stdout line; rejects with the exit code and stderr if it exits first.
+ * Starts `drape serve` (with `extra` flags) in `cwd` (default: a fresh empty
+ * folder), resolves with its base URL from the stdout line; rejects with the
+ * exit code and stderr if it exits first.
  */
-function startServer(addr, extra = []) {
+function startServer(addr, extra = [], cwd = emptyDir()) {
   return new Promise((resolve, reject) => {
-    const child = spawn(BIN, ['serve', '--addr', addr, ...extra], { cwd: repo, stdio: ['ignore', 'pipe', 'pipe'] });
+    const child = spawn(BIN, ['serve', '--addr', addr, ...extra], { cwd, stdio: ['ignore', 'pipe', 'pipe'] });
     let out = '';
     let err = '';
     const timer = setTimeout(() => reject(new Error(`no "listening on" line within 120 s; stderr:\n${err}`)), 120_000);
@@ -51,7 +64,7 @@ function startServer(addr, extra = []) {
       const m = out.match(/listening on (http:\/\/\S+)/);
       if (m) {
         clearTimeout(timer);
-        resolve({ child, url: m[1] });
+        resolve({ child, url: m[1], cwd, stdout: () => out });
       }
     });
     child.stderr.on('data', (d) => {
@@ -156,6 +169,10 @@ before(async () => {
   const s = await startServer('127.0.0.1:0');
   server = s.child;
   base = s.url;
+  // The client is served from the binary: without three.js in it (no
+  // `npm ci` in web/ before `cargo build`) the page cannot draw.
+  const three = await fetch(`${base}/node_modules/three/build/three.module.js`);
+  assert.equal(three.status, 200, 'this drape was built without three.js: run `npm ci` in web/, then `cargo build`');
   userDataDir = mkdtempSync(path.join(tmpdir(), 'drape-chromium-'));
   // A fresh profile each run (playwright passes it as --user-data-dir).
   browser = await chromium.launchPersistentContext(userDataDir, {
@@ -185,6 +202,7 @@ after(async () => {
   if (browser) await browser.close();
   if (server) await stopServer(server);
   if (userDataDir) rmSync(userDataDir, { recursive: true, force: true });
+  for (const d of serverDirs) rmSync(d, { recursive: true, force: true });
 });
 
 test('the page loads without console errors and frames arrive', async () => {
@@ -477,24 +495,27 @@ test('compact frames from the server stream are decoded and drawn within the bou
   assert.deepEqual(errors, []);
 });
 
-test("the server's own compact stream, once it has one, is drawn within the bound", async (t) => {
-  const { p, errors } = await openPage();
-  await p.goto(`${base}/?frame=compact`);
-  await waitFramesOn(p, 3);
-  const kind = await p.evaluate(() => window.drapeClient.frameKind);
-  if (kind !== 2) {
+for (const [frame, kind] of [
+  ['compact', 2],
+  ['packed', 3],
+]) {
+  test(`the server's own ${frame} stream (kind ${kind}) is drawn within the bound`, async () => {
+    const { p, errors } = await openPage();
+    const sockets = [];
+    p.on('websocket', (ws) => sockets.push(ws.url()));
+    await p.goto(`${base}/?frame=${frame}`);
+    await waitFramesOn(p, 3);
+    assert.equal(new URL(sockets[0]).searchParams.get('frame'), frame);
+    assert.equal(await p.evaluate(() => window.drapeClient.frameKind), kind);
+    await control('pause');
+    const steps = (await api('GET', '/stats')).body.steps;
+    await p.waitForFunction((s) => window.drapeClient.lastStep === s, steps);
+    await assertWithinBound(await drawnPositions(p), steps);
+    await control('play');
     await p.close();
-    t.skip(`the server answers /ws?frame=compact with kind ${kind} frames`);
-    return;
-  }
-  await control('pause');
-  const steps = (await api('GET', '/stats')).body.steps;
-  await p.waitForFunction((s) => window.drapeClient.lastStep === s, steps);
-  await assertWithinBound(await drawnPositions(p), steps);
-  await control('play');
-  await p.close();
-  assert.deepEqual(errors, []);
-});
+    assert.deepEqual(errors, []);
+  });
+}
 
 test('the real-time badge shows the scheme and ωΔt, and the step policy and a recorder stop when the stats carry them', async () => {
   // Today's server: the scheme and ωΔt of the params.
@@ -528,47 +549,232 @@ test('the real-time badge shows the scheme and ωΔt, and the step policy and a 
   assert.equal(await page.locator('#st-rec-row').isHidden(), true, 'not recording, no row');
 });
 
-test('a server with a control token refuses a viewer, accepts the token', async (t) => {
-  // Runs once `drape serve` has `--token` and enforces it on loopback too;
-  // until then it says why it skipped.
-  let s;
-  try {
-    s = await startServer('127.0.0.1:0', ['--token', 'tok-123']);
-  } catch (e) {
-    t.skip(`drape serve does not take --token yet (exit ${e.code})`);
-    return;
-  }
+test('a server with a control token refuses a viewer, accepts the token', async () => {
+  const TOKEN = 'tok-0123456789abcdef';
+  const s = await startServer('127.0.0.1:0', ['--token', TOKEN]);
   const url = s.url;
-  try {
-    const direct = await fetch(`${url}/api/control`, {
+  const post = (auth) =>
+    fetch(`${url}/api/control`, {
       method: 'POST',
-      headers: { 'content-type': 'application/json' },
+      headers: { 'content-type': 'application/json', ...(auth ? { authorization: `Bearer ${auth}` } : {}) },
       body: JSON.stringify({ action: 'pause' }),
     });
-    if (direct.status !== 401 && direct.status !== 403) {
-      t.skip(`--token on loopback does not refuse a call without it (status ${direct.status})`);
-      return;
+  try {
+    // Straight to the server: none → 401, wrong → 403, both JSON, nothing changes.
+    for (const [auth, status] of [
+      [null, 401],
+      ['not-the-token-at-all', 403],
+    ]) {
+      const r = await post(auth);
+      assert.equal(r.status, status);
+      assert.match((await r.json()).error, /^token: /);
     }
-    // Without the token: view only after the first refused click.
-    const viewer = await openPage((m) => /status of 40[13]/.test(m.text()));
+    assert.equal((await (await fetch(`${url}/api/stats`)).json()).running, true, 'refused calls changed nothing');
+
+    // Without the token: a read-only panel from the start (GET /api/session
+    // says "viewer"), and the space key does not pause the server.
+    const viewer = await openPage();
     await viewer.p.goto(url);
     await waitFramesOn(viewer.p, 2);
-    await viewer.p.locator('#btn-pause').click();
     await viewer.p.locator('#access-badge').waitFor({ state: 'visible' });
-    assert.ok((await controlsDisabled(viewer.p)).every(([, d]) => d));
+    assert.equal(await viewer.p.locator('#access-badge').textContent(), 'view only');
+    assert.equal(await viewer.p.evaluate(() => window.drapeClient.viewOnly), true);
+    const disabled = await controlsDisabled(viewer.p);
+    assert.ok(disabled.length >= 10 && disabled.every(([, d]) => d), JSON.stringify(disabled));
+    await viewer.p.locator('#scene-canvas').click();
+    await viewer.p.keyboard.press(' ');
+    assert.equal((await (await fetch(`${url}/api/stats`)).json()).running, true);
     await viewer.p.close();
     assert.deepEqual(viewer.errors, []);
-    // With it: controls work and no badge.
+
+    // With it in the URL: controls work, no badge, the token is sent.
     const owner = await openPage();
-    await owner.p.goto(`${url}/?token=tok-123`);
+    await owner.p.goto(`${url}/?token=${TOKEN}`);
     await waitFramesOn(owner.p, 2);
+    assert.equal(new URL(owner.p.url()).search, '', 'the token is stripped from the address bar');
+    assert.equal(await owner.p.locator('#access-badge').isHidden(), true);
+    assert.ok((await controlsDisabled(owner.p)).every(([, d]) => !d));
     await owner.p.locator('#btn-pause').click();
     await owner.p.waitForFunction(() => window.drapeClient.stats && window.drapeClient.stats.running === false);
-    assert.equal(await owner.p.locator('#access-badge').isHidden(), true);
+    assert.equal((await (await fetch(`${url}/api/stats`)).json()).running, false);
     await owner.p.close();
     assert.deepEqual(owner.errors, []);
   } finally {
     await stopServer(s.child);
+  }
+});
+
+test('off loopback the server prints a URL with a generated token, and that URL gives control', async () => {
+  const s = await startServer('0.0.0.0:0');
+  try {
+    await until(() => /\?token=\S+/.test(s.stdout()));
+    const printed = new URL(s.stdout().match(/(http:\/\/\S+\?token=\S+)/)[1]);
+    const port = new URL(s.url).port;
+    assert.equal(printed.port, port);
+    const token = printed.searchParams.get('token');
+    assert.ok(token.length >= 16, token);
+    // The same URL by a loopback IP literal (a browser cannot open 0.0.0.0).
+    const url = `http://127.0.0.1:${port}`;
+    const session = await (await fetch(`${url}/api/session`)).json();
+    assert.deepEqual([session.role, session.token_required], ['viewer', true]);
+    const owner = await openPage();
+    await owner.p.goto(`${url}/?token=${token}`);
+    await waitFramesOn(owner.p, 2);
+    assert.equal(await owner.p.locator('#access-badge').isHidden(), true);
+    await owner.p.locator('#btn-pause').click();
+    await owner.p.waitForFunction(() => window.drapeClient.stats && window.drapeClient.stats.running === false);
+    await owner.p.close();
+    assert.deepEqual(owner.errors, []);
+  } finally {
+    await stopServer(s.child);
+  }
+});
+
+/** A folder's entries, sorted. */
+const entries = (d) => readdirSync(d).sort();
+
+test('a server started in an empty folder serves the page, draws the drum and takes a parameter change', async () => {
+  const cwd = mkdtempSync(path.join(tmpdir(), 'drape-empty-'));
+  serverDirs.push(cwd);
+  assert.deepEqual(entries(cwd), []);
+  const s = await startServer('127.0.0.1:0', [], cwd);
+  try {
+    const { p, errors } = await openPage();
+    const r = await p.goto(s.url);
+    assert.equal(r.status(), 200);
+    await waitFramesOn(p, 5);
+    const st = await p.evaluate(() => ({ ...window.drapeClient }));
+    assert.equal(st.sceneName, 'drum');
+    assert.equal(st.connected, true);
+    const scenes = await (await fetch(`${s.url}/api/scenes`)).json();
+    assert.ok(scenes.includes('drum') && scenes.includes('tablecloth'), JSON.stringify(scenes));
+    // The cloth is drawn.
+    const m = await measure((await p.locator('#scene-canvas').screenshot()).toString('base64'));
+    assert.ok(m.foreground > 0.5, `only ${(100 * m.foreground).toFixed(1)} % of the centre is not background`);
+    // A parameter change from the panel reaches this server.
+    const k = p.locator('#num-k');
+    await k.fill('1500');
+    const answered = p.waitForResponse((res) => res.request().method() === 'PATCH' && res.url().endsWith('/api/params'));
+    await k.dispatchEvent('change');
+    assert.equal((await answered).status(), 200);
+    assert.equal((await (await fetch(`${s.url}/api/params`)).json()).k, 1500);
+    await p.close();
+    assert.deepEqual(errors, []);
+    // The server needed nothing next to it and wrote nothing there.
+    assert.deepEqual(entries(cwd), []);
+  } finally {
+    await stopServer(s.child);
+  }
+});
+
+/**
+ * From each WebSocket URL, the first frame (binary message) of step `step`,
+ * as an ArrayBuffer. The same function runs in node when it has a WebSocket
+ * (node ≥ 22) and else in the browser page `p` (open on the server's origin,
+ * which the server's Origin check wants).
+ */
+async function framesAt(p, urls, step) {
+  const grab = ({ list, step }) =>
+    Promise.all(
+      list.map(
+        (u) =>
+          new Promise((resolve, reject) => {
+            const ws = new WebSocket(u);
+            ws.binaryType = 'arraybuffer';
+            const timer = setTimeout(() => reject(new Error(`no frame of step ${step} from ${u} in 30 s`)), 30_000);
+            ws.onmessage = (ev) => {
+              if (typeof ev.data === 'string' || ev.data.byteLength < 16) return;
+              if (Number(new DataView(ev.data).getBigUint64(8, true)) !== step) return;
+              clearTimeout(timer);
+              const b = new Uint8Array(ev.data);
+              let bin = '';
+              for (let i = 0; i < b.length; i += 0x8000) bin += String.fromCharCode(...b.subarray(i, i + 0x8000));
+              ws.close();
+              resolve(btoa(bin));
+            };
+            ws.onerror = () => reject(new Error(`WebSocket ${u} failed`));
+          }),
+      ),
+    );
+  const args = { list: urls, step };
+  const b64 = typeof globalThis.WebSocket === 'function' ? await grab(args) : await p.evaluate(grab, args);
+  return b64.map((s) => {
+    const b = Buffer.from(s, 'base64');
+    return b.buffer.slice(b.byteOffset, b.byteOffset + b.byteLength);
+  });
+}
+
+test("the real server's compact and packed frames decode within the bound of its f32 frame", async (t) => {
+  const s = await startServer('127.0.0.1:0', ['--paused']);
+  const post = async (p, body) => {
+    const r = await fetch(`${s.url}/api${p}`, {
+      method: 'POST',
+      headers: { 'content-type': 'application/json' },
+      body: JSON.stringify(body),
+    });
+    const text = await r.text();
+    assert.equal(r.status, 200, `${p}: ${text}`);
+    return JSON.parse(text);
+  };
+  const ws = s.url.replace(/^http/, 'ws');
+  const sizes = [];
+  // A page only to hold the WebSockets (when node has none).
+  const p = await browser.newPage();
+  try {
+    await p.goto(`${s.url}/api/health`);
+    // The built-in drum and tablecloth (33 × 33), and the tablecloth at
+    // 129 × 129 vertices as an inline scene.
+    const cloth = JSON.parse(readFileSync(path.join(repo, 'scenes', 'tablecloth.json'), 'utf8'));
+    const cloth128 = { ...cloth, name: 'tablecloth_128', mesh: { ...cloth.mesh, cells: [128, 128] } };
+    for (const [name, body] of [
+      ['drum', { name: 'drum' }],
+      ['tablecloth', { name: 'tablecloth' }],
+      ['tablecloth 128²', { scene: cloth128 }],
+    ]) {
+      await post('/scene', body);
+      // Moved away from the flat start, so the frame is not trivial.
+      await post('/control', { action: 'step', steps: 400 });
+      const steps = (await (await fetch(`${s.url}/api/stats`)).json()).steps;
+      const [k1, k2, k3] = await framesAt(p, [`${ws}/ws`, `${ws}/ws?frame=compact`, `${ws}/ws?frame=packed`], steps);
+      const hs = [k1, k2, k3].map(decodeHeader);
+      assert.deepEqual(
+        hs.map((h) => h && h.kind),
+        [1, 2, 3],
+      );
+      // Paused: the three are the same frame.
+      for (const h of hs) assert.deepEqual([h.sceneGen, h.step, h.simTime], [hs[0].sceneGen, steps, hs[0].simTime]);
+      assert.ok(steps >= 400, `${name}: step ${steps}`);
+      const exact = readKind1(k1).pos;
+      // The server's kind 3 is, byte for byte, what the reference encoder makes of its kind 1.
+      const ref = encodePacked({ sceneGen: hs[0].sceneGen, step: hs[0].step, simTime: hs[0].simTime }, exact);
+      assert.deepEqual(Buffer.from(k3), Buffer.from(ref), `${name}: packed bytes`);
+      const lo = [0, 1, 2].map((a) => Math.min(...exact.filter((_, i) => i % 3 === a)));
+      const hi = [0, 1, 2].map((a) => Math.max(...exact.filter((_, i) => i % 3 === a)));
+      const diag = Math.hypot(...hi.map((v, a) => v - lo[a]));
+      assert.ok(diag > 0);
+      const { grid } = packedGrid(k3);
+      for (const [kind, buf, h] of [
+        [2, k2, hs[1]],
+        [3, k3, hs[2]],
+      ]) {
+        const pos = decodePositions(buf, h, new Float32Array(3 * h.nVerts));
+        let worst = 0;
+        for (let v = 0; v < exact.length; v += 3) {
+          worst = Math.max(worst, Math.hypot(pos[v] - exact[v], pos[v + 1] - exact[v + 1], pos[v + 2] - exact[v + 2]));
+        }
+        assert.ok(worst <= 1e-4 * diag, `${name} kind ${kind}: error ${worst / diag} of the diagonal`);
+        if (kind === 3) assert.ok(worst <= (Math.sqrt(3) / 2) * grid * (1 + 1e-6), `${name}: ${worst} vs grid ${grid}`);
+      }
+      sizes.push({ name, nVerts: hs[0].nVerts, kind1: k1.byteLength, kind2: k2.byteLength, kind3: k3.byteLength });
+    }
+  } finally {
+    await p.close();
+    await stopServer(s.child);
+  }
+  for (const z of sizes) {
+    t.diagnostic(
+      `${z.name} (${z.nVerts} vertices): kind 1 ${z.kind1} B, kind 2 ${z.kind2} B, kind 3 ${z.kind3} B (${(z.kind1 / z.kind3).toFixed(2)}× fewer)`,
+    );
   }
 });
 
