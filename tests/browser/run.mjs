@@ -1,7 +1,12 @@
 // Browser tests of the web client: a real `drape serve` on a free loopback
 // port, driven by headless Debian Chromium through playwright-core.
 //
-//   cargo build && (cd web && npm ci) && node --test tests/browser/run.mjs
+//   (cd web && npm ci) && cargo build --bin drape && node --test tests/browser/run.mjs
+//
+// (npm ci first: the build embeds three.js from web/node_modules, and the
+// run stops at once, saying so, when the binary has no three.js.) Node 20
+// has no WebSocket of its own, so the frame test below opens its sockets in
+// the browser page; on a node with one it uses node's.
 //
 // DRAPE_BIN overrides the server binary (default target/debug/drape);
 // CHROMIUM overrides the browser (default /usr/bin/chromium). Every server
