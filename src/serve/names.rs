@@ -2,7 +2,9 @@
 //! names are checked to be plain file names (no traversal); recordings are
 //! named `<scene>-<UTC time>.rrd` by the server.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
+#[cfg(feature = "rerun")]
+use std::path::PathBuf;
 
 use axum::http::StatusCode;
 

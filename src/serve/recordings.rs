@@ -12,7 +12,9 @@ use serde_json::{Value, json};
 #[cfg(feature = "rerun")]
 use crate::serve::command::{Command, RecordTo};
 use crate::serve::errors::{ApiError, ApiJson};
-use crate::serve::names::{check_name, file_name, files_with_ext};
+#[cfg(feature = "rerun")]
+use crate::serve::names::file_name;
+use crate::serve::names::{check_name, files_with_ext};
 #[cfg(not(feature = "rerun"))]
 use crate::serve::sim_thread::NO_RERUN;
 use crate::serve::{AppState, Inner};

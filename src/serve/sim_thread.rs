@@ -846,6 +846,7 @@ impl Sim {
 
     /// Validates and applies a parameter change between two steps.
     fn set_params(&mut self, up: &ParamsUpdate) -> Result<ParamsReply, ParamError> {
+        #[cfg_attr(not(feature = "rerun"), allow(unused_variables))]
         let p = self.session.world.apply_params(up)?;
         #[cfg(feature = "rerun")]
         if let Some(r) = &mut self.recording {
