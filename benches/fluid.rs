@@ -36,7 +36,7 @@ fn main() {
     // Fabric Δt of the cross parachute scene (from ω_max, the scene's RK4 ωΔt).
     let scene_path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/parachute_cross.json");
     let scene = drape::scene::load(&scene_path).expect("parachute_cross scene");
-    let fabric_dt = Session::new(scene.clone()).world.params.dt;
+    let fabric_dt = Session::new(scene.clone()).world.params().dt;
     println!("fabric dt {fabric_dt:.4e} s (cross parachute, RK4, ωΔt = 0.1)");
     println!(
         "cells | h (m) | ms/step fluid | ms exchange | pressure CG iters | viscous CG iters | fabric sub-steps"
@@ -105,7 +105,7 @@ fn main() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(1.0);
     let mut s = Session::new(scene);
-    let steps = (sim_s / s.world.params.dt).round() as u64;
+    let steps = (sim_s / s.world.params().dt).round() as u64;
     let t0 = Instant::now();
     let rep = s.step_n(steps);
     let wall = t0.elapsed().as_secs_f64();

@@ -88,7 +88,7 @@ fn force_kernel(c: &mut Criterion) {
         .measurement_time(Duration::from_secs(2));
     let Built { world, .. } = build_square(128);
     let topo = &world.topo;
-    let (k, x) = (world.params.k / world.params.m, world.state.x.clone());
+    let (k, x) = (world.params().k / world.params().m, world.state.x.clone());
     let mut out = vec![0.0; x.len()];
     g.throughput(Throughput::Elements(topo.springs.len() as u64));
     g.bench_function("128x128/serial_scatter", |b| {
@@ -122,7 +122,7 @@ fn rk4_form(c: &mut Criterion) {
         .measurement_time(Duration::from_secs(2));
     let Built { world, .. } = build_square(128);
     let n3 = 3 * world.n_verts();
-    let dt = world.params.dt;
+    let dt = world.params().dt;
     g.throughput(Throughput::Elements(4 * world.topo.springs.len() as u64));
     for threads in [1usize, 2] {
         let p = pool(threads);

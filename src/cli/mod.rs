@@ -286,7 +286,7 @@ fn cmd_run(a: RunArgs) -> anyhow::Result<()> {
     set_threads(a.threads)?;
     let scene = load_scene(&a.scene)?;
     let mut session = Session::new(scene);
-    let mut p = session.world.params;
+    let mut p = session.world.params();
     if let Some(s) = &a.scheme {
         p.scheme = parse_scheme(s, "--scheme")?;
         if a.dt.is_none() {
@@ -411,7 +411,7 @@ fn open_rrd(_session: &Session, path: &Path) -> anyhow::Result<Box<dyn FrameSink
 
 fn report_run(session: &Session, s: &RunSummary, as_json: bool) {
     let w = &session.world;
-    let p = w.params;
+    let p = w.params();
     let omega = w.omega_max();
     let evals_per_s = if s.wall_s > 0.0 {
         s.evals as f64 * w.topo.springs.len() as f64 / s.wall_s
@@ -729,7 +729,7 @@ fn cmd_spectrum(a: SpectrumArgs) -> anyhow::Result<()> {
     };
     create_dir(&a.out, "--out")?;
     let mut session = Session::new(scene);
-    let dt = session.world.params.dt;
+    let dt = session.world.params().dt;
     let steps = (duration / dt).round().max(2.0) as u64;
     // At most 2^18 samples: sample every few steps on very long runs.
     let every = steps.div_ceil(1 << 18).max(1);
@@ -742,7 +742,7 @@ fn cmd_spectrum(a: SpectrumArgs) -> anyhow::Result<()> {
     let title = format!(
         "{name}: probe '{}' (k/m = {:.0})",
         session.scene.probes[probe].name,
-        session.world.params.k / session.world.params.m
+        session.world.params().k / session.world.params().m
     );
     spectrum::plot_spectrum(&png, &title, &s).map_err(|e| anyhow::anyhow!(e))?;
     let normal_slower = s.peak_normal < s.peak_tangential;

@@ -291,7 +291,7 @@ impl Coupling {
         {
             return self.stop(world);
         }
-        let dt = world.params.dt;
+        let dt = world.params().dt;
         let n_sub = self.substeps_for(dt);
         let dt_f = n_sub as f64 * dt;
         let mut rep = FluidStepReport {
@@ -671,7 +671,7 @@ pub fn measure(world: &World, coupling: Option<&Coupling>, roles: Option<&Canopy
     d.payload_velocity = v;
     let speed = coupling.map(|c| c.stream_speed()).unwrap_or(0.0);
     d.payload_airspeed = speed - (v[0] * axis[0] + v[1] * axis[1] + v[2] * axis[2]);
-    let p = world.params;
+    let p = world.params();
     let springs = &world.topo.springs;
     let adj = &world.topo.adjacency;
     let (mut sum, mut max, mut taut, mut pull) = (0.0, 0.0f64, 0usize, 0.0);

@@ -262,7 +262,7 @@ impl FrameSink for RerunSink {
         if let Some(p) = self.pending_params.take() {
             self.send_params(p);
         }
-        let params = session.world.params;
+        let params = session.world.params();
         if self.last_params != Some(params) {
             self.log_params(&params, frame.sim_time, frame.step);
         }

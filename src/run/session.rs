@@ -120,7 +120,7 @@ impl Session {
 
     /// Steps between two output frames (≥ 1).
     pub fn steps_per_frame(&self) -> u64 {
-        ((1.0 / (self.scene.fps * self.world.params.dt)).round() as u64).max(1)
+        ((1.0 / (self.scene.fps * self.world.params().dt)).round() as u64).max(1)
     }
 
     /// `n` (fabric) steps, with collision resolved after each step and, in

@@ -1928,7 +1928,7 @@ pub fn build(scene: &Scene) -> Built {
             (s, auto_dt(h, omega))
         }
     };
-    let mut p = world.params;
+    let mut p = world.params();
     p.scheme = scheme;
     p.dt = dt;
     world.set_params_unchecked(p);

@@ -587,7 +587,7 @@ fn scene_json(s: &Session) -> Value {
 
 fn params_json(s: &Session) -> Value {
     let w = &s.world;
-    let p = w.params;
+    let p = w.params();
     json!({
         "k": p.k,
         "m": p.m,

@@ -472,7 +472,7 @@ impl Stats {
             steps_per_second: 0.0,
             diag,
             omega_max: w.omega_max(),
-            dt: w.params.dt,
+            dt: w.params().dt,
             dt_limit: w.dt_limit(),
             stable: w.stable,
             trip: w.trip.map(|t| t.to_string()),
@@ -534,7 +534,7 @@ impl Sim {
     fn advance(&mut self) -> Duration {
         let now = Instant::now();
         let until_due = self.sched.due().saturating_duration_since(now).as_secs_f64();
-        let dt = self.session.world.params.dt;
+        let dt = self.session.world.params().dt;
         let step = self.session.world.state.step;
         // Steps wanted before the frame due next (real time), or no limit.
         let wanted = match self.pacing {
@@ -620,7 +620,7 @@ impl Sim {
         self.sample_flow(false);
         self.frames_missed += self.sched.advance_past(now);
         if self.pacing == Pacing::RealTime {
-            let dt = self.session.world.params.dt;
+            let dt = self.session.world.params().dt;
             let behind = self.sched.target_step(dt).saturating_sub(frame.step) as f64 * dt;
             if behind > MAX_LAG.as_secs_f64() + self.sched.period {
                 // Too slow for real time: drop the debt (keep the deadlines'
@@ -651,7 +651,7 @@ impl Sim {
         let period = match self.pacing {
             Pacing::Fast => 1.0 / MAX_PUBLISH_HZ,
             Pacing::RealTime => {
-                let interval = self.session.steps_per_frame() as f64 * self.session.world.params.dt;
+                let interval = self.session.steps_per_frame() as f64 * self.session.world.params().dt;
                 interval.max(1.0 / MAX_PUBLISH_HZ)
             }
         };
@@ -732,7 +732,7 @@ impl Sim {
             steps_per_second: if self.running { self.steps_per_second } else { 0.0 },
             diag,
             omega_max: w.omega_max(),
-            dt: w.params.dt,
+            dt: w.params().dt,
             dt_limit: w.dt_limit(),
             stable: w.stable,
             trip: w.trip.map(|t| t.to_string()),
@@ -881,7 +881,7 @@ impl Sim {
         let mut sink = crate::io::rerun::RerunSink::create(&path, &self.session)
             .map_err(|e| SimError::Sink(e.to_string()))?;
         let st = &self.session.world.state;
-        sink.log_params(&self.session.world.params, st.t, st.step);
+        sink.log_params(&self.session.world.params(), st.t, st.step);
         self.record_error = None;
         self.recording = Some(Recording {
             sink,

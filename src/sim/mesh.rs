@@ -7,6 +7,7 @@
 //! - topology never changes after construction (fabric neither splits nor merges);
 //! - nothing here allocates after construction except the generators themselves.
 
+use crate::sim::vec3;
 use std::collections::HashSet;
 use std::fmt;
 
@@ -128,7 +129,7 @@ impl Mesh {
             }
         }
         for v in &mut n {
-            let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+            let l = vec3::norm(*v);
             if l > 0.0 {
                 for c in v.iter_mut() {
                     *c /= l;
@@ -247,19 +248,13 @@ pub fn bounds_of(positions: &[f64]) -> ([f64; 3], [f64; 3]) {
 }
 
 fn triangle_cross(p: &[f64], t: &[u32; 3]) -> [f64; 3] {
-    let (a, b, c) = (3 * t[0] as usize, 3 * t[1] as usize, 3 * t[2] as usize);
-    let u = [p[b] - p[a], p[b + 1] - p[a + 1], p[b + 2] - p[a + 2]];
-    let v = [p[c] - p[a], p[c + 1] - p[a + 1], p[c + 2] - p[a + 2]];
-    [
-        u[1] * v[2] - u[2] * v[1],
-        u[2] * v[0] - u[0] * v[2],
-        u[0] * v[1] - u[1] * v[0],
-    ]
+    let (a, b, c) = (t[0] as usize, t[1] as usize, t[2] as usize);
+    vec3::cross(vec3::between(p, b, a), vec3::between(p, c, a))
 }
 
 pub fn triangle_area(p: &[f64], t: &[u32; 3]) -> f64 {
     let c = triangle_cross(p, t);
-    0.5 * (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt()
+    0.5 * vec3::norm(c)
 }
 
 /// Compressed sparse row adjacency: the neighbours of vertex `v` are

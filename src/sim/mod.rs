@@ -10,7 +10,15 @@ pub mod integrate;
 pub mod kernel;
 pub mod mesh;
 pub mod model;
+mod params;
+mod relax;
+mod rhs;
+mod stepper;
 pub mod vec3;
 mod world;
 
+pub use params::{Damping, ParamError, Params, ParamsUpdate};
+pub use relax::relax;
+pub use rhs::ClothRhs;
+pub use stepper::{STRAIN_LIMIT, StepReport, Stepper, Trip, all_finite};
 pub use world::*;

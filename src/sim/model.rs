@@ -11,6 +11,7 @@
 //! Model-I = Model-II + Model-III for force and for energy (SPEC §2); the
 //! Model-III potential is the one whose gradient is the paper's f_r.
 
+use crate::sim::vec3;
 use rayon::prelude::*;
 
 /// Which spring law the springs follow (SPEC §2).
@@ -76,7 +77,7 @@ impl Springs {
                 (rest_pos[a + 1] - rest_pos[b + 1]) * rest_scale,
                 (rest_pos[a + 2] - rest_pos[b + 2]) * rest_scale,
             ];
-            s.rest_len.push((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt());
+            s.rest_len.push(vec3::norm(d));
             s.rest_vec.push(d);
         }
         s
@@ -97,19 +98,13 @@ impl Springs {
     }
 }
 
-#[inline(always)]
-fn sub(x: &[f64], i: usize, j: usize) -> [f64; 3] {
-    let (a, b) = (3 * i, 3 * j);
-    [x[a] - x[b], x[a + 1] - x[b + 1], x[a + 2] - x[b + 2]]
-}
-
 /// Force on vertex i of spring s (the force on j is its negative), SPEC §2.
 #[inline(always)]
 pub fn spring_force(model: SpringModel, k: f64, d: [f64; 3], l0: f64, d0: [f64; 3]) -> [f64; 3] {
     match model {
         SpringModel::Linear => [-k * (d[0] - d0[0]), -k * (d[1] - d0[1]), -k * (d[2] - d0[2])],
         SpringModel::Fabric | SpringModel::ChoiKo => {
-            let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            let l = vec3::norm(d);
             if model == SpringModel::ChoiKo && l <= l0 {
                 return [0.0; 3];
             }
@@ -119,7 +114,7 @@ pub fn spring_force(model: SpringModel, k: f64, d: [f64; 3], l0: f64, d0: [f64; 
             [c * d[0], c * d[1], c * d[2]]
         }
         SpringModel::Bending => {
-            let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            let l = vec3::norm(d);
             let inv_l = if l > 0.0 { 1.0 / l } else { 0.0 };
             let inv_l0 = if l0 > 0.0 { 1.0 / l0 } else { 0.0 };
             let c = -k * l0;
@@ -135,7 +130,7 @@ pub fn spring_force(model: SpringModel, k: f64, d: [f64; 3], l0: f64, d0: [f64; 
 /// Potential energy of one spring, SPEC §2 and §4.
 #[inline]
 pub fn spring_energy(model: SpringModel, k: f64, d: [f64; 3], l0: f64, d0: [f64; 3]) -> f64 {
-    let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+    let l = vec3::norm(d);
     match model {
         SpringModel::Linear => {
             let r = [d[0] - d0[0], d[1] - d0[1], d[2] - d0[2]];
@@ -169,7 +164,7 @@ pub fn accumulate_forces(model: SpringModel, k: f64, springs: &Springs, x: &[f64
             let [i, j] = springs.ends[s];
             let (a, b) = (3 * i as usize, 3 * j as usize);
             let d = [x[a] - x[b], x[a + 1] - x[b + 1], x[a + 2] - x[b + 2]];
-            let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+            let l = vec3::norm(d);
             let c = k * (springs.rest_len[s] / l - 1.0);
             let f = [c * d[0], c * d[1], c * d[2]];
             force[a] += f[0];
@@ -183,7 +178,7 @@ pub fn accumulate_forces(model: SpringModel, k: f64, springs: &Springs, x: &[f64
     }
     for s in 0..springs.ends.len() {
         let [i, j] = springs.ends[s];
-        let d = sub(x, i as usize, j as usize);
+        let d = vec3::between(x, i as usize, j as usize);
         let f = spring_force(
             model,
             k * springs.stiffness[s],
@@ -206,7 +201,7 @@ pub fn potential_energy(model: SpringModel, k: f64, springs: &Springs, x: &[f64]
         .with_min_len(4096)
         .map(|s| {
             let [i, j] = springs.ends[s];
-            let d = sub(x, i as usize, j as usize);
+            let d = vec3::between(x, i as usize, j as usize);
             spring_energy(
                 model,
                 k * springs.stiffness[s],
@@ -223,8 +218,8 @@ pub fn max_strain(springs: &Springs, x: &[f64]) -> f64 {
     let mut m: f64 = 0.0;
     for s in 0..springs.len() {
         let [i, j] = springs.ends[s];
-        let d = sub(x, i as usize, j as usize);
-        let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        let d = vec3::between(x, i as usize, j as usize);
+        let l = vec3::norm(d);
         let l0 = springs.rest_len[s];
         if l0 > 0.0 {
             m = m.max((l - l0).abs() / l0);
@@ -251,8 +246,8 @@ pub fn hessian_vec(model: SpringModel, k: f64, springs: &Springs, x: &[f64], p: 
         let r = match model {
             SpringModel::Linear => [ks * dp[0], ks * dp[1], ks * dp[2]],
             _ => {
-                let d = sub(x, i as usize, j as usize);
-                let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                let d = vec3::between(x, i as usize, j as usize);
+                let l = vec3::norm(d);
                 if l <= 0.0 {
                     [0.0; 3]
                 } else {

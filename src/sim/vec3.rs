@@ -41,3 +41,9 @@ pub fn lerp(a: [f64; 3], b: [f64; 3], t: f64) -> [f64; 3] {
 pub fn at(x: &[f64], i: usize) -> [f64; 3] {
     [x[3 * i], x[3 * i + 1], x[3 * i + 2]]
 }
+/// x_i − x_j of a flat array.
+#[inline(always)]
+pub fn between(x: &[f64], i: usize, j: usize) -> [f64; 3] {
+    let (a, b) = (3 * i, 3 * j);
+    [x[a] - x[b], x[a + 1] - x[b + 1], x[a + 2] - x[b + 2]]
+}

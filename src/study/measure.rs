@@ -94,7 +94,7 @@ pub fn youngs_modulus(s: &Session) -> Option<YoungsModulus> {
         width,
         elongation,
         modulus,
-        ratio_to_k: modulus / s.world.params.k,
+        ratio_to_k: modulus / s.world.params().k,
         mid_width_ratio: (whi - wlo) / width,
     })
 }

@@ -29,7 +29,7 @@ pub struct ProbeSeries {
 pub fn record(session: &mut Session, probe: usize, steps: u64, every: u64) -> ProbeSeries {
     let every = every.max(1);
     let mut s = ProbeSeries {
-        dt: session.world.params.dt * every as f64,
+        dt: session.world.params().dt * every as f64,
         d_t1: Vec::new(),
         d_t2: Vec::new(),
         d_n: Vec::new(),

@@ -104,7 +104,7 @@ impl Bench {
         energy_tol: Option<f64>,
     ) -> Trial {
         let mut world = self.world.clone();
-        let mut p = world.params;
+        let mut p = world.params();
         p.scheme = scheme;
         p.dt = omega_dt / self.omega_max;
         world.set_params_unchecked(p);
@@ -320,13 +320,13 @@ pub fn run_case(scene: &Scene, case: Case, scheme: Scheme, steps: u64) -> CaseRe
     // Frames every 8 steps, whatever Δt the case ends up with.
     let mut session = Session::new(sc);
     let omega0 = session.world.omega_max();
-    let stiff_k = 1e6 * session.world.params.m;
-    let mut p = session.world.params;
+    let stiff_k = 1e6 * session.world.params().m;
+    let mut p = session.world.params();
     match case {
         Case::StiffKeepDt => p.k = stiff_k,
         Case::StiffAutoDt => {
             p.k = stiff_k;
-            let omega = omega0 * (stiff_k / session.world.params.k).sqrt();
+            let omega = omega0 * (stiff_k / session.world.params().k).sqrt();
             p.dt = crate::sim::analysis::default_omega_dt(scheme) / omega;
         }
         _ => {}
@@ -352,7 +352,7 @@ pub fn run_case(scene: &Scene, case: Case, scheme: Scheme, steps: u64) -> CaseRe
     };
     total_steps += run(&mut session, first, &mut check);
     if first < steps && session.world.stable {
-        let mut p = session.world.params;
+        let mut p = session.world.params();
         if matches!(case, Case::KTimes10 | Case::KAndDtTimes10) {
             p.k *= 10.0;
         }

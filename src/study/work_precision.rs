@@ -80,7 +80,7 @@ impl WorkPrecision {
     fn run(&self, scheme: Scheme, omega_dt: f64) -> (World, f64, u64) {
         let mut world = self.world.clone();
         let steps = (self.t_end * self.omega_max / omega_dt).ceil().max(1.0) as u64;
-        let mut p = world.params;
+        let mut p = world.params();
         p.scheme = scheme;
         p.dt = self.t_end / steps as f64;
         world.set_params_unchecked(p);
@@ -114,7 +114,7 @@ impl WorkPrecision {
         WpPoint {
             scheme,
             omega_dt,
-            dt: w.params.dt,
+            dt: w.params().dt,
             steps: w.state.step,
             error,
             energy_error,

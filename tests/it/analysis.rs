@@ -31,7 +31,7 @@ fn auto_dt_grows_linearly_with_mesh_spacing_at_fixed_k_and_areal_density() {
     for cells in [8usize, 16, 32, 64] {
         let h = 1.0 / cells as f64;
         let built = scene::build(&square(cells, k, h * h, "rk4"));
-        let dt = built.world.params.dt;
+        let dt = built.world.params().dt;
         assert!(dt > 0.0 && dt.is_finite());
         pts.push((h.ln(), dt.ln()));
         // Δt / h is the same constant at every resolution.
@@ -102,7 +102,7 @@ fn fft_peak_of_a_small_oscillation_matches_the_eigen_analysis_within_one_bin() {
         (omega / exact - 1.0).abs() < 1e-6,
         "Lanczos {omega} vs exact {exact}"
     );
-    let period_steps = (std::f64::consts::TAU / omega / session.world.params.dt).round() as u64;
+    let period_steps = (std::f64::consts::TAU / omega / session.world.params().dt).round() as u64;
     let series = spectrum::record(&mut session, 0, 300 * period_steps, 1);
     assert!(series.stable);
     let (freqs, amps) = spectrum::amplitude_spectrum(&series.d_t1, series.dt);
@@ -172,7 +172,7 @@ fn one_and_two_threads_give_the_same_bits() {
                 mut stepper,
                 ..
             } = scene::build(&sc);
-            let mut p = world.params;
+            let mut p = world.params();
             p.scheme = scheme;
             world.set_params_unchecked(p);
             let rep = stepper.advance(&mut world, 3);
@@ -207,8 +207,8 @@ fn scheme_auto_meets_its_tolerance_on_the_drum_more_cheaply_than_rk4_at_0_1() {
     assert_eq!(sc.dt, scene::DtChoice::Tolerance { tolerance: 1e-6 });
     let built = scene::build(&sc);
     let (scheme, omega_dt) = (
-        built.world.params.scheme,
-        built.world.params.dt * built.world.omega_max(),
+        built.world.params().scheme,
+        built.world.params().dt * built.world.omega_max(),
     );
     let (s6, h6) = scene::choose_for_tolerance(1e-6);
     assert_eq!(scheme, s6);

@@ -28,7 +28,7 @@ fn stable_schemes() -> Vec<Scheme> {
 /// every output frame (the state a client would see).
 fn run_frames(session: &mut Session, duration: f64, mut check: impl FnMut(&Session, usize)) {
     let per = session.steps_per_frame();
-    let total = (duration / session.world.params.dt).round() as u64;
+    let total = (duration / session.world.params().dt).round() as u64;
     let mut done = 0;
     let mut frame = 0;
     while done < total {
@@ -680,7 +680,7 @@ fn table_cloth_settles_symmetric_with_area_kept() {
     let mut kinetic = Vec::new();
     run_frames(&mut s, duration, |s, _| {
         let (w, topo) = (&s.world.state.w, &s.world.topo);
-        let m = s.world.params.m;
+        let m = s.world.params().m;
         let t: f64 = (0..s.world.n_verts())
             .map(|i| 0.5 * m * topo.mass_scale[i] * dot(pos(w, i), pos(w, i)))
             .sum();

@@ -107,7 +107,7 @@ fn coupled_steps_are_divergence_free_and_the_exchange_is_equal_and_opposite() {
                 );
             }
             assert!(r.substeps >= 1);
-            assert!((r.dt_fluid - r.substeps as f64 * s.world.params.dt).abs() < 1e-15);
+            assert!((r.dt_fluid - r.substeps as f64 * s.world.params().dt).abs() < 1e-15);
             // The fabric sub-steps of this fluid step.
             let before = s.world.state.step;
             let rep = s.step_n(r.substeps);
@@ -461,7 +461,7 @@ fn cross_parachute_inflates_to_a_steady_state() {
     let d0 = s.chute_diag().unwrap();
     assert_eq!(d0.lines_taut, 0.0, "folded lines are slack");
     assert_eq!(d0.payload_airspeed, 20.0);
-    let dt = s.world.params.dt;
+    let dt = s.world.params().dt;
     let per = ((0.01 / dt).round() as u64).max(1);
     let (t_end, window) = (0.5, 0.3);
     // The springs' pull on the payload along the stream (+z), every fabric
@@ -480,7 +480,7 @@ fn cross_parachute_inflates_to_a_steady_state() {
                 x[3 * q + 2] - x[3 * p + 2],
             ];
             let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-            f += w.params.k * w.topo.springs.stiffness[sp] * (l - w.topo.springs.rest_len[sp]) * d[2] / l;
+            f += w.params().k * w.topo.springs.stiffness[sp] * (l - w.topo.springs.rest_len[sp]) * d[2] / l;
         }
         f
     };
@@ -558,7 +558,7 @@ fn g11_parachute_inflates_to_a_steady_dome() {
     let flat = drape::fluid::coupling::projected_area(&sc.mesh, &sc.mesh.positions, [0.0, 0.0, 1.0], 256);
     let mut s = Session::new(sc);
     let d0 = s.chute_diag().unwrap();
-    let dt = s.world.params.dt;
+    let dt = s.world.params().dt;
     let per = ((0.01 / dt).round() as u64).max(1);
     let (t_end, window) = (0.7, 0.3);
     let mut series = Vec::new();
@@ -626,9 +626,9 @@ fn a_light_cross_inflates_with_added_mass_and_collapses_without() {
         let mut s = Session::new(sc);
         let folded = s.chute_diag().unwrap().projected_area;
         let (t_end, window) = (0.6, 0.3);
-        let per = ((0.01 / s.world.params.dt).round() as u64).max(1);
+        let per = ((0.01 / s.world.params().dt).round() as u64).max(1);
         let (mut series, mut moved) = (Vec::new(), [0.0; 3]);
-        while s.world.state.t < t_end - 0.5 * s.world.params.dt {
+        while s.world.state.t < t_end - 0.5 * s.world.params().dt {
             let steps_before = s.coupling.as_ref().unwrap().totals.fluid_steps;
             assert!(s.step_n(per).stable);
             let cp = s.coupling.as_ref().unwrap();

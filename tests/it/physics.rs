@@ -38,7 +38,7 @@ const SMALL_DRUM: &str = r#"{
 
 fn run_to(json: &str, scheme: Scheme, dt: f64, t_end: f64) -> Vec<f64> {
     let mut s = session(json);
-    let mut p = s.world.params;
+    let mut p = s.world.params();
     p.scheme = scheme;
     p.dt = dt;
     s.world.set_params_unchecked(p);
@@ -106,7 +106,7 @@ fn table1_is_reproduced_by_stepping_the_schemes() {
 fn rk4_energy_drift_shrinks_at_least_16x_when_dt_halves() {
     let drift = |dt: f64| {
         let mut s = session(SMALL_DRUM);
-        let mut p = s.world.params;
+        let mut p = s.world.params();
         p.dt = dt;
         s.world.set_params_unchecked(p);
         let e0 = s.world.diagnostics().total;
@@ -126,7 +126,7 @@ fn symplectic_schemes_keep_energy_error_bounded_over_1e5_steps() {
     for scheme in [Scheme::SymplecticEuler, Scheme::Verlet, Scheme::Yoshida4] {
         let mut s = session(SMALL_DRUM);
         let omega = s.world.omega_max();
-        let mut p = s.world.params;
+        let mut p = s.world.params();
         p.scheme = scheme;
         p.dt = 0.3 / omega;
         s.world.set_params_unchecked(p);
@@ -155,7 +155,7 @@ fn symplectic_schemes_keep_energy_error_bounded_over_1e5_steps() {
     // By contrast RK4 drifts secularly (dissipates) on the same problem.
     let mut s = session(SMALL_DRUM);
     let omega = s.world.omega_max();
-    let mut p = s.world.params;
+    let mut p = s.world.params();
     p.dt = 0.3 / omega;
     s.world.set_params_unchecked(p);
     let e0 = s.world.diagnostics().total;
@@ -240,7 +240,7 @@ fn pinned_vertices_never_move() {
                 "initial": {"perturb": {"kind": "random", "amplitude": 0.02, "seed": 3}},
                 "integrator": {"scheme": "rk4", "dt": "auto"}}"#,
         );
-        let mut p = s.world.params;
+        let mut p = s.world.params();
         p.scheme = scheme;
         p.dt = 0.05 / s.world.omega_max();
         s.world.set_params_unchecked(p);
@@ -369,7 +369,7 @@ fn fixed_fixed_chain_frequencies_match_the_exact_formula() {
     s.world.set_initial_positions(x);
     let probe = 3 * 3; // vertex 3, x component
     let x_rest = 3.0 / (n_moving + 1) as f64;
-    let dt = s.world.params.dt;
+    let dt = s.world.params().dt;
     let mut crossings = Vec::new();
     let mut prev = s.world.state.x[probe] - x_rest;
     while crossings.len() < 9 {
@@ -416,7 +416,7 @@ fn oscillator_dynamics_has_the_expected_integrator_interface() {
 #[test]
 fn parameter_changes_are_validated_together() {
     let mut s = session(SMALL_DRUM);
-    let before: Params = s.world.params;
+    let before: Params = s.world.params();
     let up = drape::sim::ParamsUpdate {
         k: Some(200.0),
         m: Some(-1.0),
@@ -424,7 +424,7 @@ fn parameter_changes_are_validated_together() {
     };
     let e = s.world.apply_params(&up).unwrap_err();
     assert_eq!(e.field, "m");
-    assert_eq!(s.world.params, before, "a refused update changes nothing");
+    assert_eq!(s.world.params(), before, "a refused update changes nothing");
     let limit = s.world.dt_limit();
     let e = s
         .world
@@ -454,7 +454,7 @@ fn the_guard_keeps_the_last_good_state() {
     assert!(f.diag.stable);
     let good = s.world.state.clone();
     // Δt far beyond the limit: RK4 explodes within a few steps.
-    let mut p = s.world.params;
+    let mut p = s.world.params();
     p.dt *= 40.0;
     s.world.set_params_unchecked(p);
     let rep = s.step_n(10_000);
@@ -524,7 +524,7 @@ fn dashpot_damping_settles_a_hanging_cloth_and_spares_rigid_motion() {
     };
     let strain_at = |json: &str, t: f64| {
         let mut s = session(json);
-        let n = (t / s.world.params.dt) as u64;
+        let n = (t / s.world.params().dt) as u64;
         s.step_n(n);
         let d = s.frame().diag;
         (d.max_strain, d.kinetic)

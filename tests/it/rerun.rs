@@ -243,7 +243,7 @@ fn parameter_changes_appear_in_the_recording() {
     for i in 0..6 {
         if i == 3 {
             // What the server does on an accepted PATCH.
-            let k = session.world.params.k * 1.5;
+            let k = session.world.params().k * 1.5;
             let p = session
                 .world
                 .apply_params(&ParamsUpdate {

@@ -1,0 +1,151 @@
+//! `Stepper`: the integrator and its scratch buffers, one guarded step at a time.
+
+use crate::sim::Params;
+use crate::sim::integrate::{Integrator, StepInfo};
+use crate::sim::{ClothRhs, World};
+
+/// What a call to `step`/`advance` did.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepReport {
+    pub steps: u64,
+    /// Force evaluations (each evaluates every spring once).
+    pub evals: u64,
+    /// False once the guard tripped; the state is then the last good one.
+    pub stable: bool,
+    /// Set when this call tripped the guard.
+    pub tripped: Option<Trip>,
+}
+
+/// Why the guard stopped the simulation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Trip {
+    NonFinite { step: u64 },
+    Exploded { step: u64, max_strain: f64 },
+}
+
+impl std::fmt::Display for Trip {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Trip::NonFinite { step } => write!(f, "non-finite state at step {step}"),
+            Trip::Exploded { step, max_strain } => {
+                write!(f, "blow-up at step {step} (max strain {max_strain:.3e})")
+            }
+        }
+    }
+}
+
+/// Strain above which the guard calls the state exploded (1000 %).
+pub const STRAIN_LIMIT: f64 = 10.0;
+
+/// Owns the integrator and the scratch buffers; steps a `World`.
+#[derive(Debug, Clone)]
+pub struct Stepper {
+    pub integrator: Integrator,
+    x_next: Vec<f64>,
+    w_next: Vec<f64>,
+    /// Parameters the integrator's carried data was built for.
+    last_params: Option<Params>,
+}
+
+impl Stepper {
+    pub fn new(world: &World) -> Self {
+        let n3 = 3 * world.n_verts();
+        Self {
+            integrator: Integrator::new(n3),
+            x_next: vec![0.0; n3],
+            w_next: vec![0.0; n3],
+            last_params: None,
+        }
+    }
+
+    /// One step of Δt. Commits the new state only when it is finite; a
+    /// non-finite result restores the last good state and stops the world.
+    pub fn step(&mut self, world: &mut World) -> StepReport {
+        if !world.stable {
+            return StepReport {
+                stable: false,
+                ..Default::default()
+            };
+        }
+        if self.last_params != Some(world.params) {
+            self.integrator.invalidate();
+            self.last_params = Some(world.params);
+        }
+        let (scheme, dt, t) = (world.params.scheme, world.params.dt, world.state.t);
+        let info: StepInfo = {
+            let mut rhs = ClothRhs { world };
+            self.integrator.step(
+                scheme,
+                &mut rhs,
+                t,
+                dt,
+                &world.state.x,
+                &world.state.w,
+                &mut self.x_next,
+                &mut self.w_next,
+            )
+        };
+        if !all_finite(&self.x_next) || !all_finite(&self.w_next) {
+            world.trip_non_finite();
+            return StepReport {
+                steps: 0,
+                evals: info.evals as u64,
+                stable: false,
+                tripped: world.trip,
+            };
+        }
+        std::mem::swap(&mut world.state.x, &mut self.x_next);
+        std::mem::swap(&mut world.state.w, &mut self.w_next);
+        world.state.t = t + dt;
+        world.state.step += 1;
+        StepReport {
+            steps: 1,
+            evals: info.evals as u64,
+            stable: true,
+            tripped: None,
+        }
+    }
+
+    /// `n` steps; stops early when the guard trips.
+    pub fn advance(&mut self, world: &mut World, n: u64) -> StepReport {
+        let mut rep = StepReport {
+            stable: world.stable,
+            ..Default::default()
+        };
+        for _ in 0..n {
+            let r = self.step(world);
+            rep.steps += r.steps;
+            rep.evals += r.evals;
+            rep.stable = r.stable;
+            if !r.stable {
+                rep.tripped = r.tripped.or(world.trip);
+                break;
+            }
+        }
+        rep
+    }
+}
+
+/// True when every value is finite. A sum of v · 0 is NaN exactly when some
+/// v is NaN or infinite; eight independent sums per chunk let the compiler
+/// vectorise, and long vectors are split over rayon.
+pub fn all_finite(v: &[f64]) -> bool {
+    use rayon::prelude::*;
+    fn chunk(v: &[f64]) -> bool {
+        let mut acc = [0.0f64; 8];
+        let mut it = v.chunks_exact(8);
+        for c in &mut it {
+            for l in 0..8 {
+                acc[l] += c[l] * 0.0;
+            }
+        }
+        let tail = it.remainder().iter().fold(0.0, |a, x| a + x * 0.0);
+        acc.iter().sum::<f64>() + tail == 0.0
+    }
+    const PAR: usize = 1 << 16;
+    if v.len() < PAR {
+        chunk(v)
+    } else {
+        v.par_chunks(PAR / 2).all(chunk)
+    }
+}
