@@ -202,7 +202,7 @@ fn evals_per_s(session: &Session, s: &RunSummary) -> f64 {
 
 fn run_report(session: &Session, s: &RunSummary, youngs: Option<&YoungsModulus>) -> RunReport {
     let w = &session.world;
-    let p = w.params;
+    let p = w.params();
     let omega = w.omega_max();
     let has_canopy = session.scene.canopy.is_some();
     RunReport {
@@ -258,7 +258,7 @@ pub(super) fn report_run(session: &Session, s: &RunSummary, as_json: bool) -> an
 
 fn print_text(session: &Session, s: &RunSummary, youngs: Option<&YoungsModulus>) {
     let w = &session.world;
-    let p = w.params;
+    let p = w.params();
     let omega = w.omega_max();
     println!(
         "{}: {} steps of {} at dt = {:.4e} s (ωΔt = {:.4}), t = {:.4} s in {:.3} s wall",

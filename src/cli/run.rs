@@ -58,7 +58,7 @@ pub(super) fn cmd_run(a: RunArgs) -> anyhow::Result<()> {
 /// `--scheme` and `--dt` over the scene's integrator; returns the parameters
 /// the run uses.
 fn apply_overrides(session: &mut Session, a: &RunArgs) -> anyhow::Result<Params> {
-    let mut p = session.world.params;
+    let mut p = session.world.params();
     if let Some(s) = &a.scheme {
         p.scheme = parse_scheme(s, "--scheme")?;
         if a.dt.is_none() {

@@ -66,7 +66,7 @@ pub(super) fn cmd_spectrum(a: SpectrumArgs) -> anyhow::Result<()> {
     };
     create_dir(&a.out, "--out")?;
     let mut session = Session::new(scene);
-    let dt = session.world.params.dt;
+    let dt = session.world.params().dt;
     let steps = (duration / dt).round().max(2.0) as u64;
     // At most 2^18 samples: sample every few steps on very long runs.
     let every = steps.div_ceil(1 << 18).max(1);
@@ -80,7 +80,7 @@ pub(super) fn cmd_spectrum(a: SpectrumArgs) -> anyhow::Result<()> {
     let title = format!(
         "{name}: probe '{}' (k/m = {:.0})",
         the_probe.name,
-        session.world.params.k / session.world.params.m
+        session.world.params().k / session.world.params().m
     );
     spectrum::plot_spectrum(&png, &title, &s).map_err(|e| anyhow::anyhow!(e))?;
     let normal_slower = s.peak_normal < s.peak_tangential;

@@ -231,7 +231,7 @@ pub fn measure(path: &Path, scene: Scene, length: RunLength) -> Result<LiveRow, 
     let step_choice = StepChoice::of(&scene);
     let fluid = scene.fluid.is_some();
     let mut session = Session::new(scene);
-    let steps = headless::steps_for(length.duration, session.world.params.dt);
+    let steps = headless::steps_for(length.duration, session.world.params().dt);
     let summary = headless::run(&mut session, steps, &mut [], |_| {})?;
     Ok(row(path, &session, &summary, step_choice, fluid, length))
 }
@@ -245,7 +245,7 @@ fn row(
     length: RunLength,
 ) -> LiveRow {
     let w = &session.world;
-    let p = w.params;
+    let p = w.params();
     LiveRow {
         scene: session.scene.name.clone(),
         path: path.to_path_buf(),
@@ -326,7 +326,7 @@ mod tests {
     #[test]
     fn a_row_reports_the_run_it_measured() {
         let (p, s) = repo_scene("youngs_modulus");
-        let expected_steps = headless::steps_for(0.01, Session::new(s.clone()).world.params.dt);
+        let expected_steps = headless::steps_for(0.01, Session::new(s.clone()).world.params().dt);
         let r = measure(
             &p,
             s,
