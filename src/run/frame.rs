@@ -110,21 +110,7 @@ pub fn compact_of(kind1: &[u8]) -> Option<Vec<u8>> {
 /// Encodes a compact (kind 2) positions message; see the module docs.
 pub fn encode_compact(scene_gen: u32, step: u64, sim_time: f64, positions: &[f32]) -> Vec<u8> {
     let n_verts = positions.len() / 3;
-    let mut lo = [f32::INFINITY; 3];
-    let mut hi = [f32::NEG_INFINITY; 3];
-    for v in positions.chunks_exact(3) {
-        for a in 0..3 {
-            if v[a].is_finite() {
-                lo[a] = lo[a].min(v[a]);
-                hi[a] = hi[a].max(v[a]);
-            }
-        }
-    }
-    for a in 0..3 {
-        if lo[a] > hi[a] {
-            (lo[a], hi[a]) = (0.0, 0.0);
-        }
-    }
+    let (lo, hi) = bounds_f32(positions);
     let mut out = Vec::with_capacity(COMPACT_HEADER_LEN + 6 * n_verts);
     out.extend_from_slice(&KIND_COMPACT.to_le_bytes());
     out.extend_from_slice(&scene_gen.to_le_bytes());
@@ -162,6 +148,8 @@ pub const PACKED_HEADER_LEN: usize = 44;
 /// the diagonal.
 pub const PACKED_STEP: f64 = 1.125e-4;
 
+/// The box of the finite positions per axis (an axis with none: 0..0),
+/// shared by the compact and packed encoders.
 fn bounds_f32(positions: &[f32]) -> ([f32; 3], [f32; 3]) {
     let mut lo = [f32::INFINITY; 3];
     let mut hi = [f32::NEG_INFINITY; 3];
