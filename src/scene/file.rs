@@ -277,7 +277,8 @@ pub struct MaterialFile {
     pub kappa: f64,
     #[serde(default = "one")]
     pub rest_scale: f64,
-    /// `"internal"` (the paper's −κ v_s, default) or `"dashpot"`.
+    /// `"dashpot"` (default: zero for rigid motion and at rest) or `"paper"`
+    /// (the paper's −κ v_s; `"internal"` is its older name).
     #[serde(default)]
     pub damping: Option<String>,
 }

@@ -224,7 +224,14 @@ fn built(s: scene::Scene, max_verts: usize) -> Result<NewScene, ApiError> {
     if n > max_verts {
         return Err(too_many_verts("mesh", n as u64, max_verts));
     }
-    Ok(NewScene::new(Session::new(s)))
+    let session = Session::new(s);
+    // κ beyond the damping part of the step limit is refused at load, as a
+    // PATCH of it is, before the running scene is replaced.
+    session
+        .world
+        .check_damping_limit()
+        .map_err(|e| ApiError::invalid(format!("material.{}", e.field), e.reason))?;
+    Ok(NewScene::new(session))
 }
 
 fn too_many_verts(field: &str, n: u64, max: usize) -> ApiError {

@@ -415,7 +415,12 @@ fn fabric_scalar(k: f64, span: Span, ghost: bool, x: &[f64], v0: usize, out: &mu
         let pb: &[f64; 3] = x[b..b + 3].try_into().expect("3 coordinates");
         let d = [pa[0] - pb[0], pa[1] - pb[1], pa[2] - pb[2]];
         let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-        let mut c = k * (span.rest[s] / l - 1.0);
+        // l = 0: no direction, force 0 (as `model::spring_force`).
+        let mut c = if l > 0.0 {
+            k * (span.rest[s] / l - 1.0)
+        } else {
+            0.0
+        };
         if let Some(st) = span.stiff {
             c *= st[s];
         }
@@ -611,7 +616,7 @@ mod x86 {
         let dy = _mm256_permute2f128_pd(t1, t3, 0x20);
         let dz = _mm256_permute2f128_pd(t0, t2, 0x31);
         let one = _mm256_set1_pd(1.0);
-        let mut c = if RSQRT {
+        let (c, q) = if RSQRT {
             let q = _mm256_fmadd_pd(dz, dz, _mm256_fmadd_pd(dy, dy, _mm256_mul_pd(dx, dx)));
             let hq = _mm256_mul_pd(q, _mm256_set1_pd(0.5));
             let mut y = _mm256_rsqrt14_pd(q);
@@ -619,15 +624,18 @@ mod x86 {
                 let yy = _mm256_mul_pd(y, y);
                 y = _mm256_mul_pd(y, _mm256_fnmadd_pd(hq, yy, _mm256_set1_pd(1.5)));
             }
-            _mm256_mul_pd(k, _mm256_fmsub_pd(rest, y, one))
+            (_mm256_mul_pd(k, _mm256_fmsub_pd(rest, y, one)), q)
         } else {
             let q = _mm256_add_pd(
                 _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
                 _mm256_mul_pd(dz, dz),
             );
             let r = _mm256_div_pd(rest, _mm256_sqrt_pd(q));
-            _mm256_mul_pd(k, _mm256_sub_pd(r, one))
+            (_mm256_mul_pd(k, _mm256_sub_pd(r, one)), q)
         };
+        // A collapsed spring (l = 0) has no direction: force 0, as in
+        // `model::spring_force`, not ∞ · 0 = NaN (the mask keeps l > 0 bits).
+        let mut c = _mm256_and_pd(c, _mm256_cmp_pd::<_CMP_GT_OQ>(q, _mm256_setzero_pd()));
         if let Some(s) = stiff {
             c = _mm256_mul_pd(c, s);
         }

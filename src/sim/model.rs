@@ -165,7 +165,11 @@ pub fn accumulate_forces(model: SpringModel, k: f64, springs: &Springs, x: &[f64
             let (a, b) = (3 * i as usize, 3 * j as usize);
             let d = [x[a] - x[b], x[a + 1] - x[b + 1], x[a + 2] - x[b + 2]];
             let l = vec3::norm(d);
-            let c = k * (springs.rest_len[s] / l - 1.0);
+            let c = if l > 0.0 {
+                k * (springs.rest_len[s] / l - 1.0)
+            } else {
+                0.0
+            };
             let f = [c * d[0], c * d[1], c * d[2]];
             force[a] += f[0];
             force[a + 1] += f[1];

@@ -9,7 +9,7 @@ use crate::sim::analysis;
 use crate::sim::drive::{Drive, Motion};
 use crate::sim::kernel::ForcePlan;
 use crate::sim::mesh::{Adjacency, Mesh};
-use crate::sim::model::{self, Springs};
+use crate::sim::model::{self, SpringModel, Springs};
 use crate::sim::{Damping, Params, STRAIN_LIMIT, Trip};
 
 /// Fixed data of a built scene: mesh, springs, masses, which vertices move.
@@ -82,7 +82,7 @@ pub fn stage_names(world: &World) -> Vec<String> {
     s.push(format!("integrate:{}", world.params.scheme.name()));
     if world.params.kappa > 0.0 {
         s.push(match world.damping {
-            Damping::Internal => "damping".into(),
+            Damping::Paper => "damping:paper".into(),
             Damping::Dashpot => "damping:dashpot".into(),
         });
     }
@@ -133,6 +133,11 @@ pub struct World {
     /// ω_max of the linearised system at the initial state for k = k_ref,
     /// m = m_ref; rescaled by sqrt((k/m)/(k_ref/m_ref)) on parameter changes.
     pub(super) omega_ref: f64,
+    /// The configuration-independent bound of the live Δt check at k_ref,
+    /// m_ref: ω_max of the Model-I Hessian for Models I, II and Choi–Ko
+    /// (each Model-II spring block has eigenvalues k and k (1 − l0/l) ≤ k,
+    /// so H_II ≼ H_I whatever the state), ω_max itself otherwise.
+    pub(super) omega_live_ref: f64,
     pub(super) km_ref: f64,
     pub(super) energy0: f64,
     pub(super) energy_scale: f64,
@@ -204,7 +209,7 @@ impl World {
             topo,
             drive,
             params,
-            damping: Damping::Internal,
+            damping: Damping::default(),
             initial: state.clone(),
             last_good: state.clone(),
             state,
@@ -215,6 +220,7 @@ impl World {
             uniform_mass: true,
             uniform_kappa: true,
             omega_ref: 0.0,
+            omega_live_ref: 0.0,
             km_ref: params.k / params.m,
             energy0: 0.0,
             energy_scale: 0.0,
@@ -230,7 +236,29 @@ impl World {
     /// Re-measures ω_max (Lanczos at the current positions and parameters)
     /// and restarts the energy reference.
     pub fn refresh_omega(&mut self) {
-        self.omega_ref = analysis::omega_max_lanczos(self.spring_system(), &self.state.x);
+        let sys = self.spring_system();
+        // Choi–Ko at rest sits exactly at the kink, where the compressed
+        // side's Hessian is zero: take ω_max from the tension side (Model-II).
+        let tension = analysis::SpringSystem {
+            model: match sys.model {
+                SpringModel::ChoiKo => SpringModel::Fabric,
+                m => m,
+            },
+            ..sys
+        };
+        let omega = analysis::omega_max_lanczos(tension, &self.state.x);
+        let live = match sys.model {
+            SpringModel::Fabric | SpringModel::ChoiKo => {
+                let linear = analysis::SpringSystem {
+                    model: SpringModel::Linear,
+                    ..sys
+                };
+                analysis::omega_max_lanczos(linear, &self.state.x).max(omega)
+            }
+            _ => omega,
+        };
+        self.omega_ref = omega;
+        self.omega_live_ref = live;
         self.km_ref = self.params.k / self.params.m;
         self.restart_energy_reference();
     }
@@ -354,15 +382,33 @@ impl World {
     /// Adds an external impulse (per unit mass, m/s) to vertex `v`: it changes
     /// the velocity and is booked as external, so damping does not remove it.
     /// Collision and fluid coupling go through here.
+    ///
+    /// u(t) = u0 e^{−c (t − t0)} + …: an impulse at time t is booked into u0
+    /// as dv e^{c (t − t0)}, so that u(t) gains exactly dv at its own time
+    /// and air drag decays it from then on, not from t0.
     pub fn add_external_velocity(&mut self, v: usize, dv: [f64; 3]) {
         let n3 = 3 * self.n_verts();
         if self.ext_u0.len() != n3 {
             self.ext_u0 = vec![0.0; n3];
         }
+        let (mut decay, _) = self.external_decay(self.state.t);
+        if decay < 1e-3 {
+            // Restart the reference time before e^{c (t − t0)} grows large.
+            self.rebase_external();
+            decay = 1.0;
+        }
         for c in 0..3 {
             self.state.w[3 * v + c] += dv[c];
-            self.ext_u0[3 * v + c] += dv[c];
+            self.ext_u0[3 * v + c] += dv[c] / decay;
         }
+    }
+
+    /// Folds the external velocity reached by now into u0 and restarts its
+    /// reference time t0 at the current time (u(t) is unchanged).
+    fn rebase_external(&mut self) {
+        let t = self.state.t;
+        self.ext_u0 = self.external_velocity_now(t);
+        self.ext_t0 = t;
     }
 
     /// Back to the initial state (parameters kept), guard re-armed.

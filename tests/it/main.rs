@@ -3,6 +3,7 @@
 
 mod common;
 
+mod accuracy;
 mod analysis;
 mod auth;
 mod cli;

@@ -438,7 +438,11 @@ async fn each_parameter_change_takes_effect() {
     assert_eq!(p["kappa"], 0.3);
     let stages = h.get("/api/scene").await.1["stages"].clone();
     assert!(
-        stages.as_array().unwrap().iter().any(|s| s == "damping"),
+        stages
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|s| s.as_str().is_some_and(|s| s.starts_with("damping"))),
         "{stages}"
     );
 

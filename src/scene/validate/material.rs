@@ -32,14 +32,13 @@ pub(super) fn validate(ctx: &Ctx, mat: &MaterialFile) -> Result<Material, SceneE
     let kappa = ctx.in_range("material.kappa", Params::KAPPA_RANGE, mat.kappa)?;
     let rest_scale = ctx.positive("material.rest_scale", mat.rest_scale)?;
     let damping = match mat.damping.as_deref() {
-        None | Some("internal") => Damping::Internal,
-        Some("dashpot") => Damping::Dashpot,
-        Some(o) => {
-            return Err(ctx.err(
+        None => Damping::default(),
+        Some(name) => Damping::from_name(name).ok_or_else(|| {
+            ctx.err(
                 "material.damping",
-                format!("unknown damping '{o}' (expected internal or dashpot)"),
-            ));
-        }
+                format!("unknown damping '{name}' (expected dashpot, the default, or paper)"),
+            )
+        })?,
     };
     Ok(Material {
         model,

@@ -421,6 +421,54 @@ impl Oscillator {
     }
 }
 
+/// The damped oscillator x'' = −ω² x − c x', the scalar model of a damped
+/// mode: its one-step map decides each scheme's joint limit on ωΔt and cΔt.
+#[derive(Debug, Clone, Copy)]
+pub struct DampedOscillator {
+    pub omega: f64,
+    /// Damping rate c, 1/s.
+    pub c: f64,
+}
+
+impl Dynamics for DampedOscillator {
+    fn len(&self) -> usize {
+        1
+    }
+    fn velocity(&mut self, _t: f64, _x: &[f64], v: &[f64], dx: &mut [f64]) {
+        dx[0] = v[0];
+    }
+    fn acceleration(&mut self, _t: f64, x: &[f64], v: &[f64], dv: &mut [f64]) {
+        dv[0] = -self.omega * self.omega * x[0] - self.c * v[0];
+    }
+    fn velocity_is_v(&self) -> bool {
+        true
+    }
+}
+
+/// Whether `scheme`'s step is stable (spectral radius of its 2×2 one-step
+/// map ≤ 1) on the damped oscillator at ωΔt = `h`, cΔt = `z`. The map is
+/// read off the scheme itself, one step from each unit vector at Δt = 1.
+pub fn damped_stable(scheme: Scheme, h: f64, z: f64) -> bool {
+    let mut osc = DampedOscillator { omega: h, c: z };
+    let mut col = |x0: f64, v0: f64| {
+        let (mut xn, mut vn) = ([0.0], [0.0]);
+        Integrator::new(1).step(scheme, &mut osc, 0.0, 1.0, &[x0], &[v0], &mut xn, &mut vn);
+        (xn[0], vn[0])
+    };
+    let ((a, c), (b, d)) = (col(1.0, 0.0), col(0.0, 1.0));
+    if ![a, b, c, d].iter().all(|v| v.is_finite()) {
+        return false;
+    }
+    let (tr, det) = (a + d, a * d - b * c);
+    let disc = 0.25 * tr * tr - det;
+    let rho = if disc >= 0.0 {
+        (0.5 * tr).abs() + disc.sqrt()
+    } else {
+        det.max(0.0).sqrt()
+    };
+    rho.is_finite() && rho <= 1.0 + 1e-12
+}
+
 /// Runs the scalar oscillator for `steps` steps at ωΔt = `omega_dt` from
 /// y = 1 and returns the relative energy change (E(T) − E0) / E0.
 pub fn oscillator_energy_change(scheme: Scheme, omega_dt: f64, steps: u64) -> f64 {
