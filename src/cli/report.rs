@@ -115,6 +115,17 @@ struct YoungsReport {
     modulus: f64,
     ratio_to_k: f64,
     mid_width_ratio: f64,
+    mid_ratio_to_k: f64,
+    mid_poisson: f64,
+    /// The linear limit (static equilibrium under 1e-4 of the load).
+    small_strain: Option<SmallStrainReport>,
+}
+
+#[derive(Debug, Serialize)]
+struct SmallStrainReport {
+    ratio_to_k: f64,
+    mid_ratio_to_k: f64,
+    mid_poisson: f64,
 }
 
 impl ChuteReport {
@@ -191,6 +202,13 @@ impl From<&YoungsModulus> for YoungsReport {
             modulus: y.modulus,
             ratio_to_k: y.ratio_to_k,
             mid_width_ratio: y.mid_width_ratio,
+            mid_ratio_to_k: y.mid_ratio_to_k,
+            mid_poisson: y.mid_poisson,
+            small_strain: y.small_strain.map(|l| SmallStrainReport {
+                ratio_to_k: l.ratio_to_k,
+                mid_ratio_to_k: l.mid_ratio_to_k,
+                mid_poisson: l.mid_poisson,
+            }),
         }
     }
 }
@@ -311,6 +329,17 @@ fn print_text(session: &Session, s: &RunSummary, youngs: Option<&YoungsModulus>)
             "  Young's surface modulus E_s = F l / (D Δl) = {:.4e} N/m = {:.4} k (Δl = {:.4e} m); mid width {:.4} of rest",
             y.modulus, y.ratio_to_k, y.elongation, y.mid_width_ratio
         );
+        println!(
+            "  away from the clamped edge: E/k = {:.4}, Poisson ratio {:.4}",
+            y.mid_ratio_to_k, y.mid_poisson
+        );
+        match y.small_strain {
+            Some(l) => println!(
+                "  small-strain limit (1e-4 of the load): E_s = {:.4} k; away from the edge E/k = {:.4}, Poisson ratio {:.4}",
+                l.ratio_to_k, l.mid_ratio_to_k, l.mid_poisson
+            ),
+            None => println!("  small-strain limit: relaxation did not converge"),
+        }
     }
     match s.trip {
         None => println!("  stable"),

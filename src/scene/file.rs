@@ -47,6 +47,12 @@ pub enum MeshFile {
         cells: [usize; 2],
         #[serde(default)]
         plane: Option<String>,
+        /// `"diagonal"` (default: squares cut by one diagonal, the paper's
+        /// regular triangulation) or `"equilateral"` (rows of equilateral
+        /// triangles, side size[0]/cells[0]; size[1] must be
+        /// cells[1] · side · √3/2).
+        #[serde(default)]
+        pattern: Option<String>,
     },
     Disk {
         radius: f64,

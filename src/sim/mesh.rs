@@ -365,6 +365,68 @@ pub fn grid(lx: f64, ly: f64, nx: usize, ny: usize, plane: Plane) -> Result<Mesh
     Ok(m)
 }
 
+/// Height of an equilateral-lattice sheet `lx` wide with `nx` cells per row
+/// and `ny` rows of triangles: ny · (lx/nx) · √3/2.
+pub fn equilateral_height(lx: f64, nx: usize, ny: usize) -> f64 {
+    ny as f64 * (lx / nx as f64) * 3f64.sqrt() / 2.0
+}
+
+/// Rectangular sheet of equilateral triangles (side a = lx/nx), centred on
+/// the origin: `ny + 1` straight rows spaced a√3/2, even rows with nx + 1
+/// vertices spanning `lx`, odd rows with nx vertices shifted by a/2, so the
+/// top and bottom edges are straight and the sides zigzag. Every triangle is
+/// equilateral and every interior vertex has six neighbours: the isotropic
+/// lattice whose membrane modulus is 2k/√3 with Poisson ratio 1/3.
+pub fn equilateral(lx: f64, nx: usize, ny: usize, plane: Plane) -> Result<Mesh, MeshError> {
+    if nx < 1 || ny < 1 {
+        return Err(mesh_err("mesh.cells", "needs at least 1 cell in each direction"));
+    }
+    if !(lx > 0.0 && lx.is_finite()) {
+        return Err(mesh_err("mesh.size", "both sides must be finite and > 0"));
+    }
+    let a = lx / nx as f64;
+    let h = a * 3f64.sqrt() / 2.0;
+    let ly = equilateral_height(lx, nx, ny);
+    let mut m = Mesh::default();
+    // First vertex index and length of each row.
+    let mut rows = Vec::with_capacity(ny + 1);
+    for j in 0..=ny {
+        let odd = j % 2 == 1;
+        let count = if odd { nx } else { nx + 1 };
+        rows.push((m.n_verts() as u32, count));
+        let shift = if odd { a / 2.0 } else { 0.0 };
+        for i in 0..count {
+            let x = -lx / 2.0 + shift + a * i as f64;
+            let y = -ly / 2.0 + h * j as f64;
+            m.positions.extend_from_slice(&place(plane, x, y));
+        }
+    }
+    for j in 0..ny {
+        let (e, o, down_even) = if j % 2 == 0 {
+            (rows[j].0, rows[j + 1].0, true)
+        } else {
+            (rows[j + 1].0, rows[j].0, false)
+        };
+        // e: the row with nx + 1 vertices, o: the one with nx. Triangles
+        // pointing at o (e_i, e_{i+1}, o_i) and back (e_{i+1}, o_{i+1}, o_i),
+        // wound counter-clockwise in the (a, b) plane.
+        for i in 0..nx as u32 {
+            let t = [e + i, e + i + 1, o + i];
+            m.triangles.push(if down_even { t } else { [t[0], t[2], t[1]] });
+        }
+        for i in 0..nx.saturating_sub(1) as u32 {
+            let t = [e + i + 1, o + i + 1, o + i];
+            m.triangles.push(if down_even { t } else { [t[0], t[2], t[1]] });
+        }
+    }
+    if plane == Plane::Xz {
+        for t in &mut m.triangles {
+            t.swap(1, 2);
+        }
+    }
+    Ok(m)
+}
+
 /// Circular sheet of `radius` with `rings` concentric rings: ring r holds 6r
 /// vertices, consecutive rings are zipped into near-equilateral triangles, so
 /// interior vertices have 6 neighbours (a few 7 or 5, as in the paper's M ≈ 7).
@@ -612,6 +674,39 @@ pub fn surface_vertices(mesh: &Mesh) -> HashSet<u32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn equilateral_lattice_is_equilateral_and_six_valent() {
+        let (nx, ny) = (6, 5);
+        let m = equilateral(1.2, nx, ny, Plane::Xy).unwrap();
+        m.validate().unwrap();
+        // Rows alternate nx + 1 and nx vertices; 2 nx − 1 triangles a row.
+        assert_eq!(m.n_verts(), 3 * (nx + 1) + 3 * nx);
+        assert_eq!(m.triangles.len(), ny * (2 * nx - 1));
+        let a = 1.2 / nx as f64;
+        for t in &m.triangles {
+            for k in 0..3 {
+                let (p, q) = (m.pos(t[k] as usize), m.pos(t[(k + 1) % 3] as usize));
+                let d = ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt();
+                assert!((d - a).abs() < 1e-12, "edge {d} vs side {a}");
+            }
+            // Counter-clockwise seen from +z, like `grid`.
+            let (p, q, r) = (m.pos(t[0] as usize), m.pos(t[1] as usize), m.pos(t[2] as usize));
+            let cross = (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0]);
+            assert!(cross > 0.0);
+        }
+        let (lo, hi) = m.bounds();
+        assert!((hi[1] - lo[1] - equilateral_height(1.2, nx, ny)).abs() < 1e-12);
+        assert!((hi[0] - lo[0] - 1.2).abs() < 1e-12);
+        let adj = Adjacency::from_edges(m.n_verts(), &m.unique_edges());
+        let interior = (0..m.n_verts()).filter(|&v| {
+            let p = m.pos(v);
+            p[1] > lo[1] + 1e-9 && p[1] < hi[1] - 1e-9 && p[0] > lo[0] + a && p[0] < hi[0] - a
+        });
+        for v in interior {
+            assert_eq!(adj.valence(v), 6, "vertex {v}");
+        }
+    }
 
     #[test]
     fn grid_counts() {

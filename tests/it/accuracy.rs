@@ -231,7 +231,11 @@ fn kappa_step_limit_is_enforced_and_real() {
             "{damping}: 0.95 × limit"
         );
         let rep = s.step_n(3000);
-        assert!(rep.stable, "{damping}: stable at 0.95 × the κ limit");
+        assert!(
+            rep.stable,
+            "{damping}: stable at 0.95 × the κ limit {limit:e}: {:?}, {}",
+            rep.tripped, err.reason
+        );
         let mut p = s.world.params();
         p.kappa = 3.0 * limit;
         s.world.set_params_unchecked(p);
@@ -302,4 +306,95 @@ fn gershgorin_bound_counts_stiffness_multipliers() {
     assert!(g >= w, "Gershgorin {g} below ω_max {w}");
     let uniform = session(&pinned_sheet("fabric")).world.omega_bound_gershgorin();
     assert!((g - 2.0 * uniform).abs() < 1e-9 * g, "{g} vs 2 × {uniform}");
+}
+
+/// A sheet 0.5 m wide and about 2 m long (`nx` cells across) clamped at the
+/// top and pulled at the bottom, measured in the linear limit.
+fn lattice_sheet(pattern: &str, nx: usize) -> drape::study::measure::SmallStrain {
+    let a = 0.5 / nx as f64;
+    let (size_y, cells_y) = match pattern {
+        "equilateral" => {
+            let rows = (2.0 / (a * 3f64.sqrt() / 2.0)).round();
+            (rows * a * 3f64.sqrt() / 2.0, rows as usize)
+        }
+        _ => (2.0, 4 * nx),
+    };
+    let s = session(&format!(
+        r#"{{"name": "lattice", "mesh": {{"kind": "grid", "pattern": "{pattern}",
+              "size": [0.5, {size_y}], "cells": [{nx}, {cells_y}]}},
+            "material": {{"model": "fabric", "k": 1000, "m": 0.01}},
+            "pin": {{"edge": "top"}},
+            "drive": {{"edge_force": [{{"edge": "bottom", "force": [0, -50, 0]}}]}},
+            "integrator": {{"scheme": "rk4", "dt": "auto"}}}}"#
+    ));
+    drape::study::measure::youngs_modulus(&s)
+        .expect("E_s")
+        .small_strain
+        .expect("small-strain relaxation converged")
+}
+
+/// What the lattices predict (affine deformation of a one-vertex-per-cell
+/// lattice): the equilateral lattice is isotropic with E = 2k/√3 and
+/// ν = 1/3; the one-diagonal grid gives E = k, ν = 0 where shear is free (as
+/// on a sheet pulled at one edge: the diagonals then carry nothing) and
+/// 4k/3, ν = 1/3 where it is blocked. On a grid nx cells wide, nx + 1
+/// columns of vertical springs share the load, so E_s/k = (nx + 1)/nx: the
+/// paper's ≈ 1.1 k is its 10-cell sheet. The equilateral sheet's free sides
+/// soften it by O(a/D): refined from 10 to 20 cells across, its error must
+/// fall by half (first order) and the extrapolated value match 2/√3.
+#[test]
+fn lattices_have_the_moduli_they_predict() {
+    let want = 2.0 / 3f64.sqrt();
+    let (e10, e20) = (lattice_sheet("equilateral", 10), lattice_sheet("equilateral", 20));
+    eprintln!("equilateral 10: {e10:?}\nequilateral 20: {e20:?}");
+    let (err10, err20) = (e10.mid_ratio_to_k - want, e20.mid_ratio_to_k - want);
+    let order = (err10 / err20).log2();
+    let extrapolated = 2.0 * e20.mid_ratio_to_k - e10.mid_ratio_to_k;
+    eprintln!("errors {err10:.3e} {err20:.3e}, order {order:.2}, extrapolated {extrapolated:.5}");
+    assert!((0.7..1.4).contains(&order), "observed order {order}");
+    assert!(
+        (extrapolated - want).abs() < 3e-3 * want,
+        "extrapolated E/k = {extrapolated} (2/√3 = {want})"
+    );
+    for e in [e10, e20] {
+        assert!(
+            (e.mid_poisson - 1.0 / 3.0).abs() < 0.005,
+            "equilateral ν = {}",
+            e.mid_poisson
+        );
+    }
+    for nx in [10, 20] {
+        let d = lattice_sheet("diagonal", nx);
+        eprintln!("diagonal {nx}: {d:?}");
+        let want = (nx + 1) as f64 / nx as f64;
+        assert!(
+            (d.ratio_to_k - want).abs() < 1e-3 * want && (d.mid_ratio_to_k - want).abs() < 1e-3 * want,
+            "one-diagonal grid, {nx} cells: E_s/k = {}, mid {}, predicted {want}",
+            d.ratio_to_k,
+            d.mid_ratio_to_k
+        );
+        assert!(d.mid_poisson.abs() < 0.01, "one-diagonal ν = {}", d.mid_poisson);
+    }
+}
+
+#[test]
+fn equilateral_pattern_checks_the_sheet_height() {
+    let err = scene::parse_str(
+        r#"{"name": "x", "mesh": {"kind": "grid", "pattern": "equilateral", "size": [0.5, 1.0], "cells": [10, 20]},
+            "material": {"model": "fabric", "k": 1000, "m": 0.01}}"#,
+        "x.json",
+        Path::new("."),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("mesh.size") && err.contains("0.866025"), "{err}");
+    let err = scene::parse_str(
+        r#"{"name": "x", "mesh": {"kind": "grid", "pattern": "hex", "size": [1, 1], "cells": [4, 4]},
+            "material": {"model": "fabric", "k": 1000, "m": 0.01}}"#,
+        "x.json",
+        Path::new("."),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("mesh.pattern") && err.contains("hex"), "{err}");
 }

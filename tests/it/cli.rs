@@ -1,28 +1,12 @@
 //! The command line and the scene files, end to end through the real binary.
 
-use crate::common::repo;
+use crate::common::{drape, drape_json as run_json, repo};
 use std::path::{Path, PathBuf};
-use std::process::Command;
-
-fn drape() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_drape"))
-}
 
 fn tmpdir(tag: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("drape-cli-{tag}-{}", std::process::id()));
     std::fs::create_dir_all(&d).unwrap();
     d
-}
-
-fn run_json(args: &[&str]) -> serde_json::Value {
-    let out = drape().args(args).output().unwrap();
-    assert!(
-        out.status.success(),
-        "drape {args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout)
-        .unwrap_or_else(|e| panic!("not JSON ({e}): {}", String::from_utf8_lossy(&out.stdout)))
 }
 
 #[test]

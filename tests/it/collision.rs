@@ -6,6 +6,7 @@
 
 use std::path::Path;
 
+use crate::common::Rng;
 use drape::collide::{self, Aabb, Obstacle, SpatialHash};
 use drape::run::session::Session;
 use drape::scene::{self, Scene};
@@ -549,24 +550,6 @@ fn a_fast_fold_does_not_tunnel() {
 }
 
 // ------------------------------------------------------------------ spatial hash
-
-/// xorshift64*: a small seeded generator for the property tests.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
-    }
-    fn unit(&mut self) -> f64 {
-        (self.next() >> 11) as f64 / (1u64 << 53) as f64
-    }
-    fn range(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * self.unit()
-    }
-}
 
 fn random_boxes(rng: &mut Rng, n: usize, spread: f64, size: f64) -> Vec<Aabb> {
     (0..n)

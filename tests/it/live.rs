@@ -2,21 +2,7 @@
 //! timing assertions (the machine is shared and noisy): the figures are
 //! checked against each other and against `drape run --json`.
 
-use std::process::Command;
-
-fn drape_json(args: &[&str]) -> serde_json::Value {
-    let out = Command::new(env!("CARGO_BIN_EXE_drape"))
-        .args(args)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "drape {args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout)
-        .unwrap_or_else(|e| panic!("not JSON ({e}): {}", String::from_utf8_lossy(&out.stdout)))
-}
+use crate::common::{drape, drape_json};
 
 fn f(v: &serde_json::Value, key: &str) -> f64 {
     v[key]
@@ -89,11 +75,7 @@ fn live_report_rejects_bad_flags_with_exit_2() {
         (vec!["--scenes", "no_such_scene"], "no_such_scene"),
         (vec!["--scene-dir", "no/such/dir"], "--scene-dir"),
     ] {
-        let out = Command::new(env!("CARGO_BIN_EXE_drape"))
-            .args(["bench", "live"])
-            .args(&args)
-            .output()
-            .unwrap();
+        let out = drape().args(["bench", "live"]).args(&args).output().unwrap();
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
         assert!(

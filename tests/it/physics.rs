@@ -9,20 +9,11 @@ use drape::sim::Params;
 use drape::sim::integrate::{self, Dynamics, Integrator, Scheme};
 use drape::sim::model::{self, SpringModel, Springs};
 
+use crate::common::Rng;
+
 fn session(json: &str) -> Session {
     let s = scene::parse_str(json, "test.json", Path::new(".")).expect("valid scene");
     Session::new(s)
-}
-
-/// Small deterministic random numbers in [-1, 1).
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> f64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        (self.0 >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-    }
 }
 
 /// A 4×4-cell grid, boundary pinned, sine bump: the smooth spring problem of
@@ -199,7 +190,7 @@ fn internal_forces_sum_to_zero_and_model1_is_model2_plus_model3() {
     let springs = Springs::from_rest(&edges, &mesh.positions, 0.95);
     let mut rng = Rng(42);
     for trial in 0..20 {
-        let x: Vec<f64> = mesh.positions.iter().map(|&p| p + 0.2 * rng.next()).collect();
+        let x: Vec<f64> = mesh.positions.iter().map(|&p| p + 0.2 * rng.signed()).collect();
         let n3 = x.len();
         let mut f = [vec![0.0; n3], vec![0.0; n3], vec![0.0; n3], vec![0.0; n3]];
         for (i, m) in SpringModel::ALL.into_iter().enumerate() {

@@ -10,11 +10,7 @@ use std::process::{Command, Output};
 
 use serde_json::Value;
 
-use crate::common::repo;
-
-fn drape() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_drape"))
-}
+use crate::common::{drape, repo};
 
 fn scratch(tag: &str) -> PathBuf {
     let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("sweep-{tag}-{}", std::process::id()));

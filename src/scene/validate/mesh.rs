@@ -20,6 +20,29 @@ pub(super) struct Surface {
     pub canopy: Option<CanopyBuilt>,
 }
 
+/// An equilateral lattice's height follows from its width and row count:
+/// `size[1]` must be cells[1] · (size[0]/cells[0]) · √3/2 to 0.1 %.
+fn check_equilateral_height(ctx: &Ctx, size: [f64; 2], cells: [usize; 2]) -> Result<(), SceneError> {
+    if cells[0] == 0 || cells[1] == 0 || !(size[0] > 0.0 && size[0].is_finite()) {
+        return Ok(()); // the generator names these
+    }
+    let want = mesh::equilateral_height(size[0], cells[0], cells[1]);
+    if (size[1] - want).abs() <= 1e-3 * want {
+        return Ok(());
+    }
+    let rows = (size[1] / mesh::equilateral_height(size[0], cells[0], 1))
+        .round()
+        .max(1.0);
+    Err(ctx.err(
+        "mesh.size",
+        format!(
+            "an equilateral lattice {} wide with {} cells per row and {} rows is {want:.6} high, not {} \
+             (set size[1] to {want:.6}, or cells[1] to {rows} for a height near {})",
+            size[0], cells[0], cells[1], size[1], size[1]
+        ),
+    ))
+}
+
 fn parse_plane(ctx: &Ctx, p: &Option<String>) -> Result<Plane, SceneError> {
     match p.as_deref() {
         None | Some("xy") => Ok(Plane::Xy),
@@ -192,15 +215,30 @@ pub(super) fn validate(ctx: &Ctx, m: &MeshFile, base: &Path) -> Result<Surface, 
     };
     const MAX_VERTS: usize = 4_000_000;
     let (mesh, plane) = match m {
-        MeshFile::Grid { size, cells, plane } => {
+        MeshFile::Grid {
+            size,
+            cells,
+            plane,
+            pattern,
+        } => {
             if (cells[0] + 1).saturating_mul(cells[1] + 1) > MAX_VERTS {
                 return Err(ctx.err("mesh.cells", format!("more than {MAX_VERTS} vertices")));
             }
             let plane = parse_plane(ctx, plane)?;
-            (
-                mesh::grid(size[0], size[1], cells[0], cells[1], plane).map_err(map)?,
-                plane,
-            )
+            let sheet = match pattern.as_deref() {
+                None | Some("diagonal") => mesh::grid(size[0], size[1], cells[0], cells[1], plane),
+                Some("equilateral") => {
+                    check_equilateral_height(ctx, *size, *cells)?;
+                    mesh::equilateral(size[0], cells[0], cells[1], plane)
+                }
+                Some(o) => {
+                    return Err(ctx.err(
+                        "mesh.pattern",
+                        format!("unknown pattern '{o}' (expected diagonal or equilateral)"),
+                    ));
+                }
+            };
+            (sheet.map_err(map)?, plane)
         }
         MeshFile::Disk { radius, rings } => {
             if *rings > 1000 {

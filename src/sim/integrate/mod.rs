@@ -461,6 +461,11 @@ pub fn damped_stable(scheme: Scheme, h: f64, z: f64) -> bool {
     }
     let (tr, det) = (a + d, a * d - b * c);
     let disc = 0.25 * tr * tr - det;
+    if !(tr.is_finite() && det.is_finite() && disc.is_finite()) {
+        // Entries past ~1e150 overflow the characteristic polynomial: such a
+        // map is far outside any stability region (NaN.max(0) would hide it).
+        return false;
+    }
     let rho = if disc >= 0.0 {
         (0.5 * tr).abs() + disc.sqrt()
     } else {
