@@ -270,7 +270,7 @@ mod tests {
         for (scheme, kappa) in [(Scheme::Rk4, 0.3), (Scheme::Rk4, 0.0), (Scheme::Verlet, 0.0)] {
             let w = world(&format!(
                 r#"{{"name": "t", "mesh": {{"kind": "grid", "size": [1, 1], "cells": [79, 79]}},
-                    "material": {{"k": 1000, "m": 0.5, "kappa": {kappa}}}, "pin": {{"boundary": true}},
+                    "material": {{"k": 1000, "m": 0.5, "kappa": {kappa}, "damping": "paper"}}, "pin": {{"boundary": true}},
                     "drive": {{"gravity": [0, 0, -9.81]}},
                     "initial": {{"perturb": {{"kind": "sine_bump", "amplitude": 0.05}}}},
                     "integrator": {{"scheme": "rk4", "dt": 1e-4}}}}"#

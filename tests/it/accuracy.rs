@@ -190,6 +190,39 @@ fn damped_stability_regions_match_the_known_intervals() {
     // Undamped: the imaginary-axis limits.
     assert!(damped_stable(Scheme::Rk4, 2.82, 0.0) && !damped_stable(Scheme::Rk4, 2.84, 0.0));
     assert!(damped_stable(Scheme::Verlet, 1.99, 0.0) && !damped_stable(Scheme::Verlet, 2.01, 0.0));
+    // Light damping at a small step is stable: the eigenvalues 1 and
+    // R(−cΔt) of the ω = 0 map are close, which a careless ρ misreads.
+    for s in [
+        Scheme::Rk4,
+        Scheme::Verlet,
+        Scheme::SymplecticEuler,
+        Scheme::Yoshida4,
+    ] {
+        for h in [0.0, 0.1, 0.5] {
+            for z in [1e-9, 1e-5, 1e-2] {
+                assert!(damped_stable(s, h, z), "{s:?} at ωΔt = {h}, cΔt = {z}");
+            }
+        }
+    }
+}
+
+/// The shipped scenes are inside their own damping limit, under either form.
+#[test]
+fn shipped_scenes_are_inside_the_damping_limit() {
+    for entry in std::fs::read_dir(repo().join("scenes")).unwrap() {
+        let path = entry.unwrap().path();
+        let text = std::fs::read_to_string(&path).unwrap();
+        for damping in ["dashpot", "paper"] {
+            let json = text.replace(r#""kappa":"#, &format!(r#""damping": "{damping}", "kappa":"#));
+            let Ok(sc) = scene::parse_str(&json, "t.json", &repo().join("scenes")) else {
+                continue; // a scene that already names its damping
+            };
+            let built = scene::build(&sc); // the cloth only
+            if let Err(e) = built.world.check_damping_limit() {
+                panic!("{} with {damping}: {}", path.display(), e.reason);
+            }
+        }
+    }
 }
 
 /// κ has a stability limit: PATCH κ = 1e300 is refused naming it, a κ just

@@ -459,8 +459,11 @@ pub fn damped_stable(scheme: Scheme, h: f64, z: f64) -> bool {
     if ![a, b, c, d].iter().all(|v| v.is_finite()) {
         return false;
     }
+    // (tr/2)² − det written as ((a − d)/2)² + bc: no cancellation when the
+    // two eigenvalues are close (at ω = 0 they are 1 and R(−cΔt), and the
+    // difference form lost ~1e-11 of ρ for cΔt ~ 1e-5).
     let (tr, det) = (a + d, a * d - b * c);
-    let disc = 0.25 * tr * tr - det;
+    let disc = 0.25 * (a - d) * (a - d) + b * c;
     if !(tr.is_finite() && det.is_finite() && disc.is_finite()) {
         // Entries past ~1e150 overflow the characteristic polynomial: such a
         // map is far outside any stability region (NaN.max(0) would hide it).
