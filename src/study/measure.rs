@@ -75,7 +75,7 @@ fn small_strain(w: &World) -> Option<SmallStrain> {
         .fold(0.0, f64::max);
     let tol = 1e-7 * fmax;
     let residual = crate::sim::relax(&mut lin, tol, 200_000);
-    if !(residual <= 10.0 * tol) {
+    if residual.is_nan() || residual > 10.0 * tol {
         return None;
     }
     let m = measure(&lin, &lin.state.x)?;

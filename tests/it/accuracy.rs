@@ -92,8 +92,8 @@ fn damping_names_paper_internal_and_dashpot() {
         assert_eq!(session(&loaded_sheet(Some(name))).world.damping, want, "{name}");
     }
     let err = scene::parse_str(&loaded_sheet(Some("viscous")), "t.json", Path::new("."))
-        .err()
-        .expect("unknown damping is an error")
+        .map(|_| ())
+        .expect_err("unknown damping is an error")
         .to_string();
     assert!(
         err.contains("material.damping") && err.contains("viscous"),
@@ -275,7 +275,7 @@ fn kappa_step_limit_is_enforced_and_real() {
         let rep = s.step_n(3000);
         let e = s.frame().diag.kinetic;
         assert!(
-            !rep.stable || !(e < 1e3),
+            !rep.stable || e.is_nan() || e >= 1e3,
             "{damping}: 3 × the κ limit still bounded (T = {e:e})"
         );
     }
