@@ -47,6 +47,12 @@ pub enum MeshFile {
         cells: [usize; 2],
         #[serde(default)]
         plane: Option<String>,
+        /// `"diagonal"` (default: squares cut by one diagonal, the paper's
+        /// regular triangulation) or `"equilateral"` (rows of equilateral
+        /// triangles, side size[0]/cells[0]; size[1] must be
+        /// cells[1] · side · √3/2).
+        #[serde(default)]
+        pattern: Option<String>,
     },
     Disk {
         radius: f64,
@@ -277,7 +283,8 @@ pub struct MaterialFile {
     pub kappa: f64,
     #[serde(default = "one")]
     pub rest_scale: f64,
-    /// `"internal"` (the paper's −κ v_s, default) or `"dashpot"`.
+    /// `"dashpot"` (default: zero for rigid motion and at rest) or `"paper"`
+    /// (the paper's −κ v_s; `"internal"` is its older name).
     #[serde(default)]
     pub damping: Option<String>,
 }
