@@ -279,9 +279,10 @@ pub(super) struct LiveArgs {
     /// Scene names (comma-separated; default: every scene in the folder).
     #[arg(long, value_delimiter = ',')]
     scenes: Vec<String>,
-    /// The folder the scenes are read from.
-    #[arg(long, default_value = "scenes")]
-    scene_dir: PathBuf,
+    /// Read the scenes from this folder instead of the ones built into the
+    /// binary.
+    #[arg(long)]
+    scene_dir: Option<PathBuf>,
     /// Worker threads for the force kernel (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -386,18 +387,8 @@ pub(super) fn cmd_live(a: LiveArgs) -> anyhow::Result<()> {
     if let Some(n) = a.scenes.iter().find(|n| n.trim().is_empty()) {
         return Err(bad(format!("--scenes: empty scene name in the list ('{n}')")));
     }
-    let paths = live::scene_paths(&a.scene_dir, &a.scenes).map_err(|e| {
-        let flag = match e {
-            live::LiveError::UnknownScene { .. } => "--scenes",
-            _ => "--scene-dir",
-        };
-        bad(format!("{flag}: {e}"))
-    })?;
     // Every scene is loaded (and so validated) before the first runs.
-    let scenes = paths
-        .iter()
-        .map(|p| crate::scene::load(p).map_err(|e| bad(e.to_string())))
-        .collect::<anyhow::Result<Vec<_>>>()?;
+    let (paths, scenes) = live_scenes(&a)?;
     if !a.json {
         println!(
             "headless real time per scene ({} build, {} threads); target ≥ {}× for scenes without a fluid",
@@ -421,6 +412,43 @@ pub(super) fn cmd_live(a: LiveArgs) -> anyhow::Result<()> {
     }
     print_live_notes(&rows);
     Ok(())
+}
+
+/// The scenes `bench live` runs, each with the label its row shows: the
+/// built-in ones by name, or the files of `--scene-dir`.
+fn live_scenes(a: &LiveArgs) -> anyhow::Result<(Vec<PathBuf>, Vec<crate::scene::Scene>)> {
+    if let Some(dir) = &a.scene_dir {
+        let paths = live::scene_paths(dir, &a.scenes).map_err(|e| {
+            let flag = match e {
+                live::LiveError::UnknownScene { .. } => "--scenes",
+                _ => "--scene-dir",
+            };
+            bad(format!("{flag}: {e}"))
+        })?;
+        let scenes = paths
+            .iter()
+            .map(|p| crate::scene::load(p).map_err(|e| bad(e.to_string())))
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        return Ok((paths, scenes));
+    }
+    let catalog = crate::scene::builtin::Catalog::default();
+    let names = if a.scenes.is_empty() {
+        catalog.names()
+    } else {
+        a.scenes
+            .iter()
+            .map(|n| n.strip_suffix(".json").unwrap_or(n).to_string())
+            .collect()
+    };
+    let scenes = names
+        .iter()
+        .map(|n| catalog.load(n).map_err(|e| bad(format!("--scenes: {e}"))))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let labels = names
+        .iter()
+        .map(|n| PathBuf::from(format!("{n} (built in)")))
+        .collect();
+    Ok((labels, scenes))
 }
 
 fn print_live_header() {

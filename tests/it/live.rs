@@ -10,6 +10,40 @@ fn f(v: &serde_json::Value, key: &str) -> f64 {
         .unwrap_or_else(|| panic!("{key} is not a number in {v}"))
 }
 
+/// Without `--scene-dir` the report runs the scenes built into the binary,
+/// from any folder.
+#[test]
+fn live_report_runs_the_built_in_scenes_from_anywhere() {
+    let dir = std::env::temp_dir().join(format!("drape-live-anywhere-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = drape()
+        .current_dir(&dir)
+        .args([
+            "bench",
+            "live",
+            "--scenes",
+            "youngs_modulus",
+            "--duration",
+            "0.01",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let row = &v.as_array().expect("a JSON array")[0];
+    assert_eq!(row["scene"], "youngs_modulus");
+    assert_eq!(row["file"], "youngs_modulus (built in)", "{row}");
+    let err = drape()
+        .current_dir(&dir)
+        .args(["bench", "live", "--scenes", "no_such_scene"])
+        .output()
+        .unwrap();
+    assert_eq!(err.status.code(), Some(2));
+    let msg = String::from_utf8_lossy(&err.stderr);
+    assert!(msg.contains("--scenes") && msg.contains("no_such_scene"), "{msg}");
+}
+
 #[test]
 fn live_report_rows_agree_with_drape_run() {
     let scenes = ["youngs_modulus", "wrinkle"];
