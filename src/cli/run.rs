@@ -16,14 +16,10 @@ pub(super) fn cmd_run(a: RunArgs) -> anyhow::Result<()> {
     set_threads(a.threads)?;
     let scene = load_scene(&a.scene)?;
     let mut session = Session::new(scene);
-    session.world.check_damping_limit().map_err(|e| {
-        bad(format!(
-            "{}: material.{}: {}",
-            a.scene.display(),
-            e.field,
-            e.reason
-        ))
-    })?;
+    session
+        .world
+        .check_damping_limit()
+        .map_err(|e| bad(format!("{}: material.{}: {}", a.scene, e.field, e.reason)))?;
     let p = apply_overrides(&mut session, &a)?;
     let steps = match (a.steps, a.duration) {
         (Some(n), _) => n,
