@@ -59,6 +59,51 @@ struct RunReport {
     fluid: Option<FluidReport>,
     #[serde(skip_serializing_if = "Option::is_none")]
     youngs_modulus: Option<YoungsReport>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    linear_solve: Option<LinearSolveReport>,
+}
+
+/// Runs whose scheme solves a linear system per step (`implicit-euler`):
+/// how the conjugate-gradient solves went. A solve is unconverged when it
+/// hit `max_iters` or broke down (pᵀAp ≤ 0 or a non-finite value); the
+/// step then went on with the last iterate.
+#[derive(Debug, Serialize)]
+struct LinearSolveReport {
+    /// Steps that solved a system.
+    solves: u64,
+    iters_total: u64,
+    iters_mean: f64,
+    iters_max: u32,
+    /// Solves that stopped short of `tolerance`.
+    unconverged_steps: u64,
+    /// Of those, the ones that broke down.
+    breakdowns: u64,
+    /// Largest relative residual ‖b − A Δv‖ / ‖b‖ any solve ended with.
+    worst_rel_residual: f64,
+    /// The relative residual a solve must reach, and its iteration cap.
+    tolerance: f64,
+    max_iters: u32,
+}
+
+impl LinearSolveReport {
+    fn new(session: &Session, s: &RunSummary) -> Option<Self> {
+        let st = &s.solves;
+        if st.solves == 0 {
+            return None;
+        }
+        let opts = &session.stepper.integrator.options;
+        Some(Self {
+            solves: st.solves,
+            iters_total: st.iters,
+            iters_mean: st.iters as f64 / st.solves as f64,
+            iters_max: st.iters_max,
+            unconverged_steps: st.unconverged,
+            breakdowns: st.breakdowns,
+            worst_rel_residual: st.worst_residual,
+            tolerance: opts.cg_tolerance,
+            max_iters: opts.cg_max_iters,
+        })
+    }
 }
 
 /// Scenes with a fluid or a canopy: area (m²) and drag (N) of the canopy.
@@ -242,6 +287,7 @@ fn run_report(session: &Session, s: &RunSummary, youngs: Option<&YoungsModulus>)
         canopy: s.chute.as_ref().filter(|_| has_canopy).map(CanopyReport::new),
         fluid: session.coupling.as_ref().map(FluidReport::new),
         youngs_modulus: youngs.map(YoungsReport::from),
+        linear_solve: LinearSolveReport::new(session, s),
     }
 }
 
@@ -306,6 +352,18 @@ fn print_text(session: &Session, s: &RunSummary, youngs: Option<&YoungsModulus>)
         );
     }
     println!("  {:.3e} spring evaluations/s", evals_per_s(session, s));
+    if let Some(l) = LinearSolveReport::new(session, s) {
+        println!(
+            "  linear solves: {} (CG iterations mean {:.1}, max {}); {} stopped short of the tolerance {:.1e} ({} breakdowns), worst relative residual {:.3e}",
+            l.solves,
+            l.iters_mean,
+            l.iters_max,
+            l.unconverged_steps,
+            l.tolerance,
+            l.breakdowns,
+            l.worst_rel_residual
+        );
+    }
     if let Some(y) = youngs {
         println!(
             "  Young's surface modulus E_s = F l / (D Δl) = {:.4e} N/m = {:.4} k (Δl = {:.4e} m); mid width {:.4} of rest",

@@ -4,6 +4,7 @@
 use crate::fluid::coupling::ChuteDiag;
 use crate::run::session::Session;
 use crate::run::sink::{FrameSink, SinkError};
+use crate::sim::integrate::SolveStats;
 use crate::sim::{self, Diagnostics};
 
 /// Parachute measurements over a headless run.
@@ -32,6 +33,10 @@ pub struct RunSummary {
     pub trip: Option<sim::Trip>,
     /// Parachute measurements (scenes with a fluid or a canopy).
     pub chute: Option<ChuteSummary>,
+    /// The implicit scheme's linear solves over the run (none for the
+    /// explicit schemes): iterations, solves that stopped short of the
+    /// tolerance, the worst relative residual.
+    pub solves: SolveStats,
 }
 
 impl RunSummary {
@@ -82,6 +87,7 @@ pub fn run(
     let per = session.steps_per_frame();
     let mut done = 0;
     let evals0 = session.evals;
+    session.stepper.solves = SolveStats::default();
     while done < steps && session.world.stable {
         let n = per.min(steps - done);
         let rep = session.step_n(n);
@@ -123,5 +129,6 @@ pub fn run(
         max_abs_drift,
         trip: session.world.trip,
         chute,
+        solves: session.stepper.solves,
     })
 }

@@ -6,6 +6,7 @@
 
 pub mod analysis;
 pub mod drive;
+pub mod hessian;
 pub mod integrate;
 pub mod kernel;
 pub mod mesh;

@@ -198,6 +198,11 @@ impl Dynamics for ClothRhs<'_> {
     fn acceleration_depends_on_x_only(&self) -> bool {
         self.world.params.kappa == 0.0 && self.world.drive.air_drag.is_none()
     }
+
+    /// The analytic mass-weighted operator of the implicit step (`hessian.rs`).
+    fn implicit_operator(&self) -> Option<&dyn crate::sim::integrate::ImplicitOperator> {
+        Some(self)
+    }
 }
 
 #[cfg(test)]

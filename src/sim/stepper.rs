@@ -1,7 +1,7 @@
 //! `Stepper`: the integrator and its scratch buffers, one guarded step at a time.
 
 use crate::sim::Params;
-use crate::sim::integrate::{Integrator, StepInfo};
+use crate::sim::integrate::{Integrator, SolveStats, StepInfo};
 use crate::sim::{ClothRhs, World};
 
 /// What a call to `step`/`advance` did.
@@ -45,6 +45,9 @@ pub struct Stepper {
     w_next: Vec<f64>,
     /// Parameters the integrator's carried data was built for.
     last_params: Option<Params>,
+    /// The implicit scheme's linear solves since this stepper was built
+    /// (or `solves` was last reset), converged or not.
+    pub solves: SolveStats,
 }
 
 impl Stepper {
@@ -55,6 +58,7 @@ impl Stepper {
             x_next: vec![0.0; n3],
             w_next: vec![0.0; n3],
             last_params: None,
+            solves: SolveStats::default(),
         }
     }
 
@@ -85,6 +89,7 @@ impl Stepper {
                 &mut self.w_next,
             )
         };
+        self.solves.record(&info);
         if !all_finite(&self.x_next) || !all_finite(&self.w_next) {
             world.trip_non_finite();
             return StepReport {

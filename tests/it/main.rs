@@ -10,6 +10,7 @@ mod cli;
 mod collision;
 mod fluid;
 mod fuzz;
+mod implicit;
 mod install;
 mod live;
 mod parachute;

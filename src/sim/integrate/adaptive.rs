@@ -148,7 +148,7 @@ impl Integrator {
                     return StepInfo {
                         evals,
                         substeps,
-                        linear_iters: 0,
+                        ..StepInfo::default()
                     };
                 }
             }
@@ -159,7 +159,7 @@ impl Integrator {
         StepInfo {
             evals,
             substeps,
-            linear_iters: 0,
+            ..StepInfo::default()
         }
     }
 }

@@ -23,7 +23,7 @@ impl Integrator {
         StepInfo {
             evals: 1,
             substeps: 1,
-            linear_iters: 0,
+            ..StepInfo::default()
         }
     }
 
@@ -54,7 +54,7 @@ impl Integrator {
         StepInfo {
             evals: 2,
             substeps: 1,
-            linear_iters: 0,
+            ..StepInfo::default()
         }
     }
 }

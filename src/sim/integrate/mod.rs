@@ -57,6 +57,41 @@ pub trait Dynamics {
     ) -> bool {
         false
     }
+    /// The analytic mass-weighted operator of the implicit step, when the
+    /// system has one (`ClothRhs` does). Without it, implicit Euler falls
+    /// back to finite-difference Jacobian products of `acceleration`, which
+    /// are neither symmetric (mixed masses) nor definite (compression).
+    fn implicit_operator(&self) -> Option<&dyn ImplicitOperator> {
+        None
+    }
+}
+
+/// The linear system of a linearly implicit (backward Euler) step in
+/// mass-weighted form: with f = M · `acceleration`, H ≈ −∂f/∂x (positive
+/// semi-definite) and C = −∂f/∂v, the step solves
+/// (M + Δt C + Δt² H) Δv = Δt (f₀ − Δt H u), u = dx/dt at the start.
+/// The operator must be symmetric positive definite on the moving
+/// components, which lets the step use (preconditioned) conjugate gradients.
+/// Components with mass 0 are fixed: their Δv is 0, the operator is the
+/// identity there and does not couple them to the moving ones.
+/// `prepare` fills a scratch buffer the integrator owns (a step never
+/// allocates); the products read it.
+pub trait ImplicitOperator {
+    /// Length of the scratch `prepare` fills.
+    fn scratch_len(&self) -> usize;
+    /// Writes the mass of every component into `mass` (kg; 0 = fixed).
+    fn mass(&self, mass: &mut [f64]);
+    /// Evaluates at positions `x` what the products need for step `dt`.
+    fn prepare(&self, dt: f64, x: &[f64], scratch: &mut [f64]);
+    /// `out = H p` on moving components, 0 on fixed ones (`p` may move fixed
+    /// components: a prescribed motion acts on its neighbours).
+    fn stiffness_mul(&self, scratch: &[f64], p: &[f64], out: &mut [f64]);
+    /// `out = (M + Δt C + Δt² H) p` on moving components (fixed components
+    /// of `p` ignored), `out = p` on fixed ones.
+    fn system_mul(&self, scratch: &[f64], p: &[f64], out: &mut [f64]);
+    /// `z = P⁻¹ r` for a symmetric positive-definite preconditioner P ≈ the
+    /// system matrix (identity on fixed components).
+    fn precondition(&self, scratch: &[f64], r: &[f64], z: &mut [f64]);
 }
 
 /// A system seen through a narrower interface, for comparing code paths
@@ -97,6 +132,9 @@ impl<D: Dynamics> Dynamics for Restricted<D> {
     ) -> bool {
         self.fused && self.sys.acceleration_fused(t, x, v, dv, outs, post)
     }
+    fn implicit_operator(&self) -> Option<&dyn ImplicitOperator> {
+        self.sys.implicit_operator()
+    }
 }
 
 /// The per-block stage update of `Dynamics::acceleration_fused`:
@@ -120,7 +158,8 @@ pub enum Scheme {
     Yoshida4,
     /// Adaptive Dormand–Prince 5(4): sub-steps inside Δt to a tolerance.
     Rk45,
-    /// Linearly implicit (Baraff–Witkin) backward Euler, matrix-free CG.
+    /// Linearly implicit (Baraff–Witkin) backward Euler: matrix-free
+    /// preconditioned CG on the mass-weighted SPD system (`ImplicitOperator`).
     ImplicitEuler,
 }
 
@@ -207,12 +246,83 @@ impl Scheme {
 /// What one step did.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct StepInfo {
-    /// Acceleration (force) evaluations.
+    /// Acceleration (force) evaluations; for the implicit scheme each
+    /// Hessian or Jacobian product counts as one (a pass over every spring).
     pub evals: u32,
     /// Internal sub-steps (adaptive scheme), 1 otherwise.
     pub substeps: u32,
     /// CG iterations (implicit scheme), 0 otherwise.
     pub linear_iters: u32,
+    /// How the step's linear solve ended (`NoSolve` for explicit schemes).
+    pub linear_stop: LinearStop,
+    /// Relative residual the linear solve reached, ‖b − A Δv‖ / ‖b‖ (in the
+    /// M⁻¹ norm for the analytic operator, Euclidean for the
+    /// finite-difference one); 0 without a solve.
+    pub linear_residual: f64,
+}
+
+/// How a step's linear solve ended.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum LinearStop {
+    /// The scheme solves no linear system.
+    #[default]
+    NoSolve,
+    /// The residual reached `SchemeOptions::cg_tolerance`.
+    Converged,
+    /// `SchemeOptions::cg_max_iters` iterations ran out first: Δv is the
+    /// last iterate.
+    IterationCap,
+    /// CG met pᵀAp ≤ 0 or a non-finite value (an operator that is not
+    /// positive definite, or a non-finite state): Δv is the last iterate.
+    Breakdown,
+}
+
+impl LinearStop {
+    /// True when a solve ran and stopped short of the tolerance.
+    pub fn unconverged(self) -> bool {
+        matches!(self, Self::IterationCap | Self::Breakdown)
+    }
+}
+
+/// Linear solves accumulated over many steps (`Stepper::solves`, reported by
+/// `drape run --json` as `linear_solve`).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SolveStats {
+    /// Steps that solved a linear system.
+    pub solves: u64,
+    /// CG iterations in total, and the most in one step.
+    pub iters: u64,
+    pub iters_max: u32,
+    /// Solves that stopped short of the tolerance (cap or breakdown).
+    pub unconverged: u64,
+    /// Of those, the ones that met pᵀAp ≤ 0 or a non-finite value.
+    pub breakdowns: u64,
+    /// Largest relative residual any solve ended with.
+    pub worst_residual: f64,
+}
+
+impl SolveStats {
+    /// Adds one step's solve (nothing for a step without one).
+    pub fn record(&mut self, info: &StepInfo) {
+        if info.linear_stop == LinearStop::NoSolve {
+            return;
+        }
+        self.solves += 1;
+        self.iters += info.linear_iters as u64;
+        self.iters_max = self.iters_max.max(info.linear_iters);
+        if info.linear_stop.unconverged() {
+            self.unconverged += 1;
+        }
+        if info.linear_stop == LinearStop::Breakdown {
+            self.breakdowns += 1;
+        }
+        // A NaN residual (non-finite state) counts as the worst.
+        if info.linear_residual.is_nan() {
+            self.worst_residual = f64::INFINITY;
+        } else {
+            self.worst_residual = self.worst_residual.max(info.linear_residual);
+        }
+    }
 }
 
 /// Options of the adaptive and implicit schemes.
@@ -220,9 +330,13 @@ pub struct StepInfo {
 pub struct SchemeOptions {
     /// Local error tolerance of `rk45` (mixed absolute/relative), dimensionless.
     pub rk45_tolerance: f64,
-    /// Relative residual at which the implicit step's CG stops.
+    /// Relative residual ‖b − A Δv‖ / ‖b‖ at which the implicit step's CG
+    /// stops (M⁻¹ norm for the analytic operator), dimensionless.
     pub cg_tolerance: f64,
-    /// Iteration cap of the implicit step's CG.
+    /// Iteration cap of the implicit step's CG; a solve that reaches it is
+    /// reported (`LinearStop::IterationCap`) and the step goes on with the
+    /// last iterate. 500 covers the drum up to ωΔt ≈ 50 at the default
+    /// tolerance.
     pub cg_max_iters: u32,
 }
 
@@ -231,7 +345,7 @@ impl Default for SchemeOptions {
         Self {
             rk45_tolerance: 1e-8,
             cg_tolerance: 1e-10,
-            cg_max_iters: 200,
+            cg_max_iters: 500,
         }
     }
 }
@@ -251,6 +365,9 @@ pub struct Integrator {
     dp: Vec<Vec<f64>>,
     /// Conjugate-gradient vectors for the implicit step.
     cg: [Vec<f64>; 5],
+    /// The implicit operator's scratch (`ImplicitOperator::prepare`), sized
+    /// on the first implicit step.
+    op_scratch: Vec<f64>,
     /// Acceleration at the start of the next Verlet step, when still valid.
     verlet_cache: Option<Vec<f64>>,
     verlet_cache_valid: bool,
@@ -272,6 +389,7 @@ impl Integrator {
             av: z(),
             dp: Vec::new(),
             cg: [z(), z(), z(), z(), z()],
+            op_scratch: Vec::new(),
             verlet_cache: Some(z()),
             verlet_cache_valid: false,
             rk45_h: 0.0,
@@ -294,7 +412,8 @@ impl Integrator {
     }
 
     /// Advances `(x, v)` at time `t` by `dt` with `scheme`, writing the new
-    /// state to `(x_out, v_out)`. Never allocates after the first rk45 step.
+    /// state to `(x_out, v_out)`. Never allocates after the first rk45 or
+    /// implicit step.
     pub fn step<D: Dynamics + ?Sized>(
         &mut self,
         scheme: Scheme,
@@ -320,7 +439,7 @@ impl Integrator {
                 StepInfo {
                     evals,
                     substeps: 1,
-                    linear_iters: 0,
+                    ..StepInfo::default()
                 }
             }
             Scheme::Yoshida4 => self.yoshida4(sys, t, dt, x, v, x_out, v_out),

@@ -61,7 +61,7 @@ impl Integrator {
         StepInfo {
             evals: 4,
             substeps: 1,
-            linear_iters: 0,
+            ..StepInfo::default()
         }
     }
 
@@ -176,7 +176,7 @@ impl Integrator {
         let info = StepInfo {
             evals: 4,
             substeps: 1,
-            linear_iters: 0,
+            ..StepInfo::default()
         };
         let (h, h2, h3, h6) = (dt, 0.5 * dt, dt / 3.0, dt / 6.0);
         let (q6, q4, q2) = (dt * dt / 6.0, dt * dt / 4.0, dt * dt / 2.0);
@@ -289,7 +289,7 @@ impl Integrator {
             return StepInfo {
                 evals: 4,
                 substeps: 1,
-                linear_iters: 0,
+                ..StepInfo::default()
             };
         }
         let (h6, h3, h2) = (dt / 6.0, dt / 3.0, 0.5 * dt);
@@ -336,7 +336,7 @@ impl Integrator {
         StepInfo {
             evals: 4,
             substeps: 1,
-            linear_iters: 0,
+            ..StepInfo::default()
         }
     }
 }

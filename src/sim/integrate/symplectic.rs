@@ -32,7 +32,7 @@ impl Integrator {
         StepInfo {
             evals: 1,
             substeps: 1,
-            linear_iters: 0,
+            ..StepInfo::default()
         }
     }
 
@@ -145,7 +145,7 @@ impl Integrator {
         StepInfo {
             evals,
             substeps: 3,
-            linear_iters: 0,
+            ..StepInfo::default()
         }
     }
 }
