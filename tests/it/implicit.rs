@@ -572,3 +572,28 @@ fn run_json_reports_the_linear_solves() {
     let j = run_json(&["run", "scenes/drum.json", "--steps", "10", "--json"]);
     assert!(j.get("linear_solve").is_none(), "rk4 solves nothing: {j}");
 }
+
+/// What the step did before, the finite-difference path on the
+/// acceleration form (kept for systems without an operator), misses the
+/// dense solve on both systems: by far on the chain, whose operator it sees
+/// as nonsymmetric, and on the sheet, where it breaks down. The tests above
+/// therefore fail on the old step.
+#[test]
+fn the_old_finite_difference_step_misses_the_dense_solve() {
+    for (what, w) in [
+        ("chain", chain_world(Damping::Dashpot, 0.5)),
+        ("compressed sheet", compressed_sheet("dashpot")),
+    ] {
+        let (a, b) = dense_system(&w, DT, true);
+        let l = cholesky(&a, b.len()).expect("positive definite");
+        let exact = cholesky_solve(&l, b.len(), &b);
+        let (dv, info) = implicit_step(&w, &mut FdOnly(ClothRhs { world: &w }), DT, 1e-10);
+        let err: Vec<f64> = dv.iter().zip(&exact).map(|(p, q)| p - q).collect();
+        let rel = max_abs(&err) / max_abs(&exact);
+        assert!(
+            rel > 1e-3,
+            "{what}: the old step matched the dense solve ({rel:.3e}, {info:?})"
+        );
+        assert!(info.linear_stop.unconverged(), "{what}: and says so: {info:?}");
+    }
+}
