@@ -49,14 +49,13 @@ pub fn spring_block(model: SpringModel, ks: f64, l0: f64, d: [f64; 3]) -> ([f64;
     };
     let (axial, lateral) = match model {
         SpringModel::Linear => (1.0, 1.0),
-        _ if l <= 0.0 => match model {
-            SpringModel::Fabric => (1.0, 1.0),
-            _ => (0.0, 0.0),
-        },
+        // No direction on a collapsed spring: it resists opening either way.
+        SpringModel::Fabric if l <= 0.0 => (1.0, 1.0),
         SpringModel::Fabric => (1.0, (1.0 - l0 / l).max(0.0)),
         SpringModel::ChoiKo if l > l0 => (1.0, 1.0 - l0 / l),
         SpringModel::ChoiKo => (0.0, 0.0),
-        SpringModel::Bending => (0.0, l0 / l),
+        SpringModel::Bending if l > 0.0 => (0.0, l0 / l),
+        SpringModel::Bending => (0.0, 0.0),
     };
     (e, ks * axial, ks * lateral)
 }
@@ -251,6 +250,105 @@ fn invert_sym3(a: [f64; 6]) -> [f64; 6] {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::sim::World;
+    use crate::sim::integrate::Dynamics;
+    use crate::sim::model;
+
+    fn sheet(model: &str, rest_scale: f64, amplitude: f64) -> World {
+        let json = format!(
+            r#"{{"name": "t", "mesh": {{"kind": "grid", "size": [1, 1], "cells": [5, 4]}},
+                "material": {{"model": "{model}", "k": 700, "m": 0.2, "rest_scale": {rest_scale}}},
+                "pin": {{"edge": "top"}},
+                "initial": {{"perturb": {{"kind": "sine_bump", "amplitude": {amplitude}}}}},
+                "integrator": {{"scheme": "implicit-euler", "dt": 0.01}}}}"#
+        );
+        let scene = crate::scene::parse_str(&json, "test", std::path::Path::new(".")).expect("valid scene");
+        crate::scene::build(&scene).world
+    }
+
+    fn probe(n: usize) -> Vec<f64> {
+        (0..n).map(|i| (0.37 * i as f64 + 0.2).sin()).collect()
+    }
+
+    /// Stretched (rest_scale 0.9), nothing is clamped: the operator's H is
+    /// the exact Hessian of every spring law (`model::hessian_vec`, itself
+    /// checked against finite differences of the force).
+    #[test]
+    fn stiffness_is_the_exact_hessian_when_stretched() {
+        for m in SpringModel::ALL {
+            let w = sheet(m.name(), 0.9, 0.1);
+            let rhs = ClothRhs { world: &w };
+            let op = rhs.implicit_operator().expect("operator");
+            let n3 = rhs.len();
+            let mut scratch = vec![0.0; op.scratch_len()];
+            op.prepare(0.01, &w.state.x, &mut scratch);
+            let p = probe(n3);
+            let (mut ours, mut exact) = (vec![0.0; n3], vec![0.0; n3]);
+            op.stiffness_mul(&scratch, &p, &mut ours);
+            let params = w.params();
+            model::hessian_vec(
+                params.model,
+                params.k,
+                &w.topo.springs,
+                &w.state.x,
+                &p,
+                &mut exact,
+            );
+            for &v in &w.topo.fixed {
+                exact[3 * v as usize..3 * v as usize + 3].fill(0.0);
+            }
+            let scale = exact.iter().fold(0.0f64, |a, b| a.max(b.abs()));
+            let diff = ours
+                .iter()
+                .zip(&exact)
+                .fold(0.0f64, |a, (x, y)| a.max((x - y).abs()));
+            assert!(
+                scale > 0.0 && diff <= 1e-12 * scale,
+                "{m:?}: {diff:e} of {scale:e}"
+            );
+        }
+    }
+
+    /// Compressed (rest_scale 1.1, nearly flat), the exact Model-II Hessian
+    /// is indefinite (pᵀHp < 0 for an out-of-plane probe); the operator's
+    /// stays ≥ 0 for every probe tried.
+    #[test]
+    fn compressed_stiffness_is_clamped_positive_semidefinite() {
+        let w = sheet("fabric", 1.1, 0.01);
+        let rhs = ClothRhs { world: &w };
+        let op = rhs.implicit_operator().expect("operator");
+        let n3 = rhs.len();
+        let mut scratch = vec![0.0; op.scratch_len()];
+        op.prepare(0.01, &w.state.x, &mut scratch);
+        let params = w.params();
+        let (mut ours, mut exact) = (vec![0.0; n3], vec![0.0; n3]);
+        let mut exact_negative = false;
+        for seed in 0..20 {
+            // Even seeds move out of the plane only: the lateral direction.
+            let mut p: Vec<f64> = (0..n3)
+                .map(|i| {
+                    let v = (0.37 * i as f64 + 0.91 * seed as f64).sin();
+                    if seed % 2 == 0 && i % 3 != 2 { 0.0 } else { v }
+                })
+                .collect();
+            for &v in &w.topo.fixed {
+                p[3 * v as usize..3 * v as usize + 3].fill(0.0);
+            }
+            op.stiffness_mul(&scratch, &p, &mut ours);
+            model::hessian_vec(
+                params.model,
+                params.k,
+                &w.topo.springs,
+                &w.state.x,
+                &p,
+                &mut exact,
+            );
+            let dot = |a: &[f64]| a.iter().zip(&p).map(|(x, y)| x * y).sum::<f64>();
+            assert!(dot(&ours) >= 0.0, "probe {seed}: pᵀHp = {}", dot(&ours));
+            exact_negative |= dot(&exact) < 0.0;
+        }
+        assert!(exact_negative, "the unclamped Hessian is indefinite here");
+    }
 
     #[test]
     fn sym3_inverse_is_the_inverse() {
