@@ -597,3 +597,23 @@ fn the_old_finite_difference_step_misses_the_dense_solve() {
         assert!(info.linear_stop.unconverged(), "{what}: and says so: {info:?}");
     }
 }
+
+/// Solves cut short by the iteration cap are counted by the stepper (what
+/// `drape run --json` reports as `linear_solve.unconverged_steps`), with
+/// their residual; the run itself goes on.
+#[test]
+fn the_stepper_counts_unconverged_solves() {
+    let mut s = drum_session(1.0, 0.05);
+    s.stepper.integrator.options.cg_max_iters = 3;
+    let rep = s.step_n(4);
+    assert!(rep.stable && rep.steps == 4, "{rep:?}");
+    let st = s.stepper.solves;
+    assert_eq!((st.solves, st.unconverged, st.breakdowns), (4, 4, 0), "{st:?}");
+    assert_eq!((st.iters, st.iters_max), (12, 3), "{st:?}");
+    assert!(st.worst_residual > 1e-3, "{st:?}");
+    s.stepper.integrator.options.cg_max_iters = 500;
+    s.stepper.solves = Default::default();
+    s.step_n(2);
+    let st = s.stepper.solves;
+    assert_eq!((st.solves, st.unconverged), (2, 0), "{st:?}");
+}
