@@ -257,7 +257,8 @@ fn operator_matrix(w: &World, dt: f64) -> Vec<f64> {
 }
 
 /// One implicit Euler step of `w` through `sys`: (Δv on the free
-/// components, the step's report).
+/// components, the step's report). Fixed (here: pinned) vertices keep
+/// their velocity and position exactly.
 fn implicit_step<D: Dynamics>(w: &World, sys: &mut D, dt: f64, tol: f64) -> (Vec<f64>, StepInfo) {
     let n3 = 3 * w.n_verts();
     let mut integ = Integrator::new(n3);
@@ -266,6 +267,11 @@ fn implicit_step<D: Dynamics>(w: &World, sys: &mut D, dt: f64, tol: f64) -> (Vec
     let (mut xo, mut vo) = (vec![0.0; n3], vec![0.0; n3]);
     let (x, v) = (&w.state.x, &w.state.w);
     let info = integ.step(Scheme::ImplicitEuler, sys, w.state.t, dt, x, v, &mut xo, &mut vo);
+    for &f in &w.topo.fixed {
+        let f = 3 * f as usize;
+        assert_eq!(&vo[f..f + 3], &v[f..f + 3], "a fixed vertex keeps its velocity");
+        assert_eq!(&xo[f..f + 3], &x[f..f + 3], "a pinned vertex does not move");
+    }
     let dv = free_components(w).iter().map(|&i| vo[i] - v[i]).collect();
     (dv, info)
 }
