@@ -199,6 +199,11 @@ struct ServeArgs {
     /// Most WebSocket clients at once.
     #[arg(long, default_value_t = 64)]
     max_clients: usize,
+    /// Also stream to a running Rerun viewer: HOST:PORT of its gRPC port
+    /// (a viewer listens on 9876) or rerun+http://HOST:PORT/proxy. A new
+    /// recording per scene; a viewer that is not there is reported once.
+    #[arg(long, value_name = "ADDR")]
+    rerun_connect: Option<String>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -223,6 +228,11 @@ struct RunArgs {
     /// Record to a Rerun file.
     #[arg(long)]
     rrd: Option<PathBuf>,
+    /// Also stream to a running Rerun viewer: HOST:PORT of its gRPC port
+    /// (a viewer listens on 9876) or rerun+http://HOST:PORT/proxy. A viewer
+    /// that is not there is reported once; the run goes on.
+    #[arg(long, value_name = "ADDR")]
+    rerun_connect: Option<String>,
     /// Write the probes' time series as CSV.
     #[arg(long)]
     probe_csv: Option<PathBuf>,

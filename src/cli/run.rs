@@ -121,6 +121,9 @@ fn open_sinks(session: &Session, a: &RunArgs, duration: f64) -> anyhow::Result<V
     if let Some(path) = &a.rrd {
         sinks.push(open_rrd(session, path)?);
     }
+    if let Some(addr) = &a.rerun_connect {
+        sinks.push(open_live(session, addr)?);
+    }
     Ok(sinks)
 }
 
@@ -151,5 +154,26 @@ fn open_rrd(_session: &Session, path: &Path) -> anyhow::Result<Box<dyn FrameSink
     Err(bad(format!(
         "--rrd {}: this drape was built without Rerun support (rebuild with the default cargo feature `rerun`)",
         path.display()
+    )))
+}
+
+/// Opens the live Rerun stream for `--rerun-connect` (a malformed ADDR is
+/// bad input, exit code 2). An unreachable viewer is no error: the stream
+/// says so once on stderr and the run goes on.
+#[cfg(feature = "rerun")]
+fn open_live(session: &Session, addr: &str) -> anyhow::Result<Box<dyn FrameSink>> {
+    use crate::io::rerun::{LiveStatus, LiveTarget, RerunSink};
+    let target = LiveTarget::parse(addr).map_err(|e| bad(format!("--rerun-connect: {e}")))?;
+    let status = std::sync::Arc::new(LiveStatus::new(&target, |msg| eprintln!("warning: {msg}")));
+    let sink =
+        RerunSink::connect(&target, status, session).map_err(|e| bad(format!("--rerun-connect: {e}")))?;
+    Ok(Box::new(sink))
+}
+
+/// Without the `rerun` feature there is no live stream either.
+#[cfg(not(feature = "rerun"))]
+fn open_live(_session: &Session, addr: &str) -> anyhow::Result<Box<dyn FrameSink>> {
+    Err(bad(format!(
+        "--rerun-connect {addr}: this drape was built without Rerun support (rebuild with the default cargo feature `rerun`)"
     )))
 }

@@ -6,9 +6,12 @@ use crate::scene::builtin::{self, Catalog, SceneRef};
 pub(super) fn cmd_serve(a: ServeArgs) -> anyhow::Result<()> {
     use std::io::Write;
     use tracing_subscriber::EnvFilter;
+    // The Rerun SDK's gRPC client logs its own error when a live viewer
+    // goes away; the live stream reports that once itself (`rerun_live`).
     let _ = tracing_subscriber::fmt()
         .with_env_filter(
-            EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info,tower_http=info")),
+            EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| EnvFilter::new("info,tower_http=info,re_grpc_client=off")),
         )
         .with_writer(std::io::stderr)
         .try_init();
@@ -46,6 +49,7 @@ pub(super) fn cmd_serve(a: ServeArgs) -> anyhow::Result<()> {
     config.initial_scene = initial;
     config.addr = a.addr;
     config.rrd = a.rrd;
+    config.rerun_connect = a.rerun_connect;
     config.cors_origin = a.cors_origin;
     config.access.token = a
         .token

@@ -34,13 +34,27 @@
 //!
 //! `finish` (or dropping the sink) closes the channel and joins the writer,
 //! which flushes the SDK's pipeline; when it returns the file is complete.
+//!
+//! # Live streams
+//!
+//! [`RerunSink::connect`] streams the same entities to a running Rerun viewer
+//! (or `rerun --serve-grpc`) over the SDK's gRPC connection instead of a
+//! file; only the stream's construction differs (module `live`). The writer
+//! thread connects, so the caller never waits for the network, and a viewer
+//! that is not there or goes away is reported once through a
+//! [`LiveStatus`] while the caller goes on at full speed: frames then stop
+//! being copied at all. `finish` waits for the viewer a bounded time.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::sync::mpsc::{self, SyncSender, TrySendError};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
 use rerun::{EntityPath, EntityPathPart, RecordingStream};
+
+mod live;
+pub use live::{LiveReport, LiveState, LiveStatus, LiveStream, LiveTarget};
 
 use crate::run::frame::Frame;
 use crate::run::session::Session;
@@ -54,6 +68,9 @@ const QUEUE_FRAMES: usize = 64;
 
 /// How long `finish` waits for the SDK to write everything out.
 const FLUSH_TIMEOUT: Duration = Duration::from_secs(60);
+
+/// The recording's application id (what the viewer groups recordings by).
+const APP_ID: &str = "drape";
 
 /// Timeline names (DESIGN.md).
 const TIMELINE_STEP: &str = "step";
@@ -120,13 +137,21 @@ enum Msg {
     Params(ParamsMsg),
 }
 
-/// Writes a Rerun recording of a session; see the module docs.
+/// Writes a Rerun recording of a session to a file or a live viewer; see
+/// the module docs.
 #[derive(Debug)]
 pub struct RerunSink {
-    path: PathBuf,
-    /// `None` once finished.
+    /// What errors and warnings name: the file, or the viewer's URL.
+    label: String,
+    /// The `.rrd` file; `None` for a live stream.
+    path: Option<PathBuf>,
+    /// `None` once finished, or once a live stream's writer gave up.
     tx: Option<SyncSender<Msg>>,
     writer: Option<JoinHandle<Result<(), String>>>,
+    /// Live streams: where the stream's fate is reported.
+    live: Option<live::Link>,
+    /// Set by `finish`: frames after it are an error.
+    finished: bool,
     /// Parameters last handed to the writer (or waiting in `pending_params`).
     last_params: Option<Params>,
     /// A parameter change that found the queue full; sent before the next frame.
@@ -147,7 +172,7 @@ impl RerunSink {
         // The SDK would also fail here, but with a message about its own
         // internals; check the path ourselves for a clear one.
         std::fs::File::create(path).map_err(|e| err(format!("cannot create: {e}")))?;
-        let rec = rerun::RecordingStreamBuilder::new("drape")
+        let rec = rerun::RecordingStreamBuilder::new(APP_ID)
             .recording_name(session.scene.name.clone())
             // `enabled(true)`: the user asked for this file, so the `RERUN`
             // environment variable must not silently turn it off.
@@ -160,26 +185,13 @@ impl RerunSink {
         rec.set_log_time_enabled(false);
 
         let mesh = session.world.topo.mesh.clone();
-        log_static(&rec, session, &mesh).map_err(|e| err(format!("cannot log topology: {e}")))?;
+        log_static(&rec, &Statics::of(session), &mesh)
+            .map_err(|e| err(format!("cannot log topology: {e}")))?;
 
-        let probe_paths = session
-            .scene
-            .probes
-            .iter()
-            .map(|p| {
-                ["d_t1", "d_t2", "d_n"].map(|c| {
-                    EntityPath::new(vec![
-                        EntityPathPart::new("probes"),
-                        EntityPathPart::new(p.name.as_str()),
-                        EntityPathPart::new(c),
-                    ])
-                })
-            })
-            .collect();
         let writer = Writer {
             rec,
             mesh,
-            probe_paths,
+            probe_paths: probe_paths(session),
             x64: Vec::new(),
         };
         let (tx, rx) = mpsc::sync_channel(QUEUE_FRAMES);
@@ -187,14 +199,46 @@ impl RerunSink {
             .name("rerun-writer".into())
             .spawn(move || writer.run(rx))
             .map_err(|e| err(format!("cannot start the Rerun writer thread: {e}")))?;
-        Ok(RerunSink {
-            path: path.to_path_buf(),
+        Ok(RerunSink::with_writer(
+            path.display().to_string(),
+            Some(path.to_path_buf()),
+            tx,
+            handle,
+            None,
+        ))
+    }
+
+    /// Streams the session to the Rerun viewer at `target`, reporting how
+    /// that goes to `status` (see [`LiveStatus`]). Connecting happens on
+    /// the writer thread: this returns at once, and a viewer that is not
+    /// there is reported by `status`, never an error here (the only error
+    /// is a thread the OS refuses to start).
+    pub fn connect(
+        target: &LiveTarget,
+        status: Arc<LiveStatus>,
+        session: &Session,
+    ) -> Result<RerunSink, SinkError> {
+        live::connect(target, status, session)
+    }
+
+    fn with_writer(
+        label: String,
+        path: Option<PathBuf>,
+        tx: SyncSender<Msg>,
+        handle: JoinHandle<Result<(), String>>,
+        live: Option<live::Link>,
+    ) -> RerunSink {
+        RerunSink {
+            label,
+            path,
             tx: Some(tx),
             writer: Some(handle),
+            live,
+            finished: false,
             last_params: None,
             pending_params: None,
             dropped: 0,
-        })
+        }
     }
 
     /// Logs `/params/{k,m,kappa,dt}` at (`sim_time`, `step`). Called by the
@@ -217,9 +261,9 @@ impl RerunSink {
         self.dropped
     }
 
-    /// The recording's file.
-    pub fn path(&self) -> &Path {
-        &self.path
+    /// The recording's file (`None` for a live stream).
+    pub fn path(&self) -> Option<&Path> {
+        self.path.as_deref()
     }
 
     fn send_params(&mut self, msg: ParamsMsg) {
@@ -235,17 +279,33 @@ impl RerunSink {
 
     fn sink_err(&self, reason: String) -> SinkError {
         SinkError {
-            path: self.path.display().to_string(),
+            path: self.label.clone(),
             reason,
         }
     }
 
-    /// Closes the channel and waits for the writer; its error, if any.
+    /// Lets the writer finish on its own: closes the channel and does not
+    /// wait (the server's live stream at a scene load).
+    fn detach(&mut self) {
+        self.tx = None;
+        self.finished = true;
+        // Dropping the handle detaches the thread; it ends after its flush.
+        self.writer = None;
+    }
+
+    /// Closes the channel and waits for the writer; its error, if any. A
+    /// live stream's writer is waited for a bounded time and reports its
+    /// own troubles (never an error: the simulation goes on without it).
     fn close(&mut self) -> Result<(), SinkError> {
         self.tx = None;
+        self.finished = true;
         let Some(handle) = self.writer.take() else {
             return Ok(());
         };
+        if let Some(link) = &self.live {
+            link.wait(handle, self.dropped);
+            return Ok(());
+        }
         match handle.join() {
             Ok(Ok(())) => Ok(()),
             Ok(Err(e)) => Err(self.sink_err(e)),
@@ -256,8 +316,13 @@ impl RerunSink {
 
 impl FrameSink for RerunSink {
     fn frame(&mut self, session: &Session, frame: &Frame) -> Result<(), SinkError> {
-        if self.tx.is_none() {
+        if self.finished {
             return Err(self.sink_err("recording already finished".into()));
+        }
+        if self.tx.is_none() {
+            // A live stream whose viewer is gone (reported once by the
+            // writer): nothing to copy, nothing to fail.
+            return Ok(());
         }
         if let Some(p) = self.pending_params.take() {
             self.send_params(p);
@@ -288,6 +353,14 @@ impl FrameSink for RerunSink {
             Ok(()) => Ok(()),
             Err(TrySendError::Full(_)) => {
                 self.dropped += 1;
+                if let Some(link) = &self.live {
+                    link.dropped();
+                }
+                Ok(())
+            }
+            Err(TrySendError::Disconnected(_)) if self.live.is_some() => {
+                // The live writer gave up (and said why); go on without it.
+                self.tx = None;
                 Ok(())
             }
             Err(TrySendError::Disconnected(_)) => Err(match self.close() {
@@ -301,14 +374,19 @@ impl FrameSink for RerunSink {
         if let Some(p) = self.pending_params.take()
             && let Some(tx) = &self.tx
         {
-            // At the end a blocking send is fine: nothing is left to stall.
-            let _ = tx.send(Msg::Params(p));
+            // At the end a blocking send is fine for a file: nothing is
+            // left to stall. A live viewer may have stalled: never wait for it.
+            let _ = if self.live.is_some() {
+                tx.try_send(Msg::Params(p)).map_err(|_| ())
+            } else {
+                tx.send(Msg::Params(p)).map_err(|_| ())
+            };
         }
         self.close()?;
-        if self.dropped > 0 {
+        if self.dropped > 0 && self.live.is_none() {
             tracing::warn!(
                 "{}: {} frames were dropped because the Rerun writer fell behind",
-                self.path.display(),
+                self.label,
                 self.dropped
             );
         }
@@ -330,8 +408,51 @@ fn to_f32(a: [f64; 3]) -> [f32; 3] {
     [a[0] as f32, a[1] as f32, a[2] as f32]
 }
 
+/// `/probes/<name>/{d_t1,d_t2,d_n}` for each of the session's probes.
+fn probe_paths(session: &Session) -> Vec<[EntityPath; 3]> {
+    session
+        .scene
+        .probes
+        .iter()
+        .map(|p| {
+            ["d_t1", "d_t2", "d_n"].map(|c| {
+                EntityPath::new(vec![
+                    EntityPathPart::new("probes"),
+                    EntityPathPart::new(p.name.as_str()),
+                    EntityPathPart::new(c),
+                ])
+            })
+        })
+        .collect()
+}
+
+/// What a session logs once, besides its mesh: the obstacles' display
+/// meshes (entity, vertex positions, triangles). Copied out of the session
+/// so that a live writer can log it after connecting, on its own thread.
+#[derive(Debug, Clone, Default)]
+struct Statics {
+    obstacles: Vec<(EntityPath, Vec<[f32; 3]>, Vec<[u32; 3]>)>,
+}
+
+impl Statics {
+    fn of(session: &Session) -> Statics {
+        let mut obstacles = Vec::new();
+        if let Some(c) = &session.collider {
+            for (i, o) in c.spec.obstacles.iter().enumerate() {
+                let (pos, tris) = o.render_mesh();
+                let path = EntityPath::new(vec![
+                    EntityPathPart::new("obstacles"),
+                    EntityPathPart::new(format!("{}_{i}", o.kind_name())),
+                ]);
+                obstacles.push((path, pos, tris));
+            }
+        }
+        Statics { obstacles }
+    }
+}
+
 /// Logs what never changes during a session.
-fn log_static(rec: &RecordingStream, session: &Session, mesh: &Mesh) -> rerun::RecordingStreamResult<()> {
+fn log_static(rec: &RecordingStream, statics: &Statics, mesh: &Mesh) -> rerun::RecordingStreamResult<()> {
     rec.log_static("/", &rerun::ViewCoordinates::RIGHT_HAND_Z_UP())?;
     if !mesh.triangles.is_empty() {
         // Only the indices are static; positions and normals are logged per
@@ -352,20 +473,13 @@ fn log_static(rec: &RecordingStream, session: &Session, mesh: &Mesh) -> rerun::R
                 .with_colors([rerun::Rgba32::from_rgb(0xe0, 0x80, 0x30)]),
         )?;
     }
-    if let Some(c) = &session.collider {
-        for (i, o) in c.spec.obstacles.iter().enumerate() {
-            let (pos, tris) = o.render_mesh();
-            let path = EntityPath::new(vec![
-                EntityPathPart::new("obstacles"),
-                EntityPathPart::new(format!("{}_{i}", o.kind_name())),
-            ]);
-            rec.log_static(
-                path,
-                &rerun::Mesh3D::new(pos)
-                    .with_triangle_indices(tris)
-                    .with_albedo_factor(rerun::Rgba32::from_rgb(0x99, 0x99, 0x99)),
-            )?;
-        }
+    for (path, pos, tris) in &statics.obstacles {
+        rec.log_static(
+            path.clone(),
+            &rerun::Mesh3D::new(pos.iter().copied())
+                .with_triangle_indices(tris.iter().copied())
+                .with_albedo_factor(rerun::Rgba32::from_rgb(0x99, 0x99, 0x99)),
+        )?;
     }
     Ok(())
 }

@@ -44,6 +44,14 @@ pub enum Command {
     StartRecording(RecordTo, Option<u64>, Reply<Result<PathBuf, SimError>>),
     /// Stop the recording and flush its file; replies the file.
     StopRecording(Reply<Result<PathBuf, SimError>>),
+    /// Stream to a running Rerun viewer from now on, a new recording per
+    /// scene, reporting to the status (`drape serve --rerun-connect`).
+    #[cfg(feature = "rerun")]
+    StreamRerun(
+        crate::io::rerun::LiveTarget,
+        Arc<crate::io::rerun::LiveStatus>,
+        Reply<()>,
+    ),
     /// The sim thread's step count, clock and CPU accounting, sampled on
     /// the thread itself (used to measure the solver's rate apart from
     /// contention).

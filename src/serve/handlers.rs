@@ -409,5 +409,6 @@ pub(super) fn stats_json(inner: &Inner, s: &Stats) -> Value {
         "recording": s.recording.as_deref().map(file_name),
         "record_error": s.record_error,
         "record_stopped": s.record_stopped,
+        "rerun_live": crate::serve::recordings::live_json(inner),
     })
 }

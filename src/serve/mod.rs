@@ -80,6 +80,10 @@ pub struct Config {
     pub recordings_dir: PathBuf,
     /// Record from the start into this file (`drape serve --rrd`).
     pub rrd: Option<PathBuf>,
+    /// Stream to a running Rerun viewer from the start (`drape serve
+    /// --rerun-connect ADDR`: `HOST:PORT` or `rerun+http://HOST:PORT/proxy`),
+    /// a new recording per scene; see `io::rerun::LiveStream`.
+    pub rerun_connect: Option<String>,
     pub runner: RunnerOptions,
     /// Allow this origin cross-origin requests (CORS is off when `None`).
     pub cors_origin: Option<String>,
@@ -141,6 +145,7 @@ impl Config {
             web_dir: None,
             recordings_dir,
             rrd: None,
+            rerun_connect: None,
             runner: RunnerOptions::default(),
             cors_origin: None,
             access: Access::default(),
@@ -162,6 +167,8 @@ pub enum ServerError {
     Cors(String),
     #[error("--token: {0}")]
     Token(String),
+    #[error("--rerun-connect: {0}")]
+    RerunConnect(String),
 }
 
 /// A running server. Dropping it does not stop it; call [`Server::shutdown`].
@@ -205,6 +212,10 @@ pub async fn spawn(config: Config) -> Result<Server, ServerError> {
     if let Some(t) = &config.access.token {
         auth::check_token(t).map_err(ServerError::Token)?;
     }
+    let live = match &config.rerun_connect {
+        Some(addr) => Some(recordings::live_target(addr).map_err(ServerError::RerunConnect)?),
+        None => None,
+    };
     let (scenes, initial) = (config.scenes.clone(), config.initial_scene.clone());
     let session = tokio::task::spawn_blocking(move || scenes.load_ref(&initial).map(Session::new))
         .await
@@ -232,6 +243,10 @@ pub async fn spawn(config: Config) -> Result<Server, ServerError> {
     if let Some(rrd) = &config.rrd {
         start_cli_recording(&runner, rrd.clone(), config.limits.record_file_bytes).await?;
     }
+    let rerun_live = match live {
+        Some(target) => Some(recordings::start_live(&runner, target).await?),
+        None => None,
+    };
     let (stop, stop_rx) = watch::channel(false);
     let frames = relay_frames(&runner, stop_rx.clone());
     let (stats_text_tx, stats_text) = watch::channel(Utf8Bytes::from_static(""));
@@ -252,6 +267,7 @@ pub async fn spawn(config: Config) -> Result<Server, ServerError> {
         guard: guard.clone(),
         limits: config.limits,
         building: Arc::new(tokio::sync::Semaphore::new(1)),
+        rerun_live,
     }));
     tokio::spawn(broadcast_stats(state.clone(), stats_text_tx, stop_rx.clone()));
     tokio::spawn(broadcast_flow(
@@ -347,6 +363,8 @@ pub(crate) struct Inner {
     /// One network scene build at a time (its permit lives as long as the
     /// build, even one that timed out).
     pub(crate) building: Arc<tokio::sync::Semaphore>,
+    /// The live Rerun stream's status (`--rerun-connect`), for the stats.
+    pub(crate) rerun_live: Option<recordings::LiveHandle>,
 }
 
 /// A client this many frames behind the latest counts as lagging.

@@ -1,6 +1,11 @@
 //! Recordings: `POST /api/record` starts and stops a Rerun recording into
 //! the server's recordings folder (the file name is the server's choice,
 //! never the client's), `GET /api/recordings[/{name}]` lists and downloads.
+//!
+//! Live Rerun (`drape serve --rerun-connect ADDR`) is separate from these: it
+//! streams from launch to the viewer, one recording per scene, whether or
+//! not a file recording runs; its state is `rerun_live` in `GET /api/stats`
+//! ([`live_json`]).
 
 use axum::Json;
 use axum::extract::{Path as UrlPath, State};
@@ -116,4 +121,81 @@ pub(super) async fn download_recording(
         bytes,
     )
         .into_response())
+}
+
+/// The live stream's target (`--rerun-connect`); without the `rerun` feature
+/// there is none to be had.
+#[cfg(feature = "rerun")]
+pub(crate) use crate::io::rerun::LiveTarget;
+#[cfg(not(feature = "rerun"))]
+pub(crate) type LiveTarget = std::convert::Infallible;
+
+/// What the server keeps of its live stream: the status the sim thread's
+/// stream updates.
+#[cfg(feature = "rerun")]
+pub(crate) type LiveHandle = std::sync::Arc<crate::io::rerun::LiveStatus>;
+#[cfg(not(feature = "rerun"))]
+pub(crate) type LiveHandle = std::convert::Infallible;
+
+/// Parses `--rerun-connect`'s ADDR (the error is without the flag's name).
+#[cfg(feature = "rerun")]
+pub(crate) fn live_target(addr: &str) -> Result<LiveTarget, String> {
+    LiveTarget::parse(addr)
+}
+
+#[cfg(not(feature = "rerun"))]
+pub(crate) fn live_target(addr: &str) -> Result<LiveTarget, String> {
+    Err(format!(
+        "{addr}: this drape was built without Rerun support (rebuild with the default cargo feature `rerun`)"
+    ))
+}
+
+/// Starts the live stream on the sim thread (it connects on its own thread:
+/// this does not wait for the viewer). Failures are logged once, as a
+/// warning, and shown in the stats.
+#[cfg(feature = "rerun")]
+pub(crate) async fn start_live(
+    runner: &crate::serve::sim_thread::Runner,
+    target: LiveTarget,
+) -> Result<LiveHandle, crate::serve::ServerError> {
+    let status = std::sync::Arc::new(crate::io::rerun::LiveStatus::new(&target, |msg| {
+        tracing::warn!("{msg}")
+    }));
+    tracing::info!(url = %target.url(), "streaming to a Rerun viewer");
+    let s = status.clone();
+    runner
+        .request(|r| Command::StreamRerun(target, s, r))
+        .await
+        .map_err(|e| crate::serve::ServerError::RerunConnect(e.to_string()))?;
+    Ok(status)
+}
+
+#[cfg(not(feature = "rerun"))]
+pub(crate) async fn start_live(
+    _runner: &crate::serve::sim_thread::Runner,
+    target: LiveTarget,
+) -> Result<LiveHandle, crate::serve::ServerError> {
+    match target {}
+}
+
+/// `rerun_live` in `GET /api/stats`: `null` without `--rerun-connect`, else
+/// `{"url", "state", "error", "streams", "frames_sent", "frames_dropped"}`
+/// (`state`: connecting, streaming, unreachable, lost or closed; `error`:
+/// why it is unreachable or lost).
+pub(crate) fn live_json(inner: &Inner) -> Value {
+    #[cfg(feature = "rerun")]
+    if let Some(status) = &inner.rerun_live {
+        let r = status.report();
+        return json!({
+            "url": r.url,
+            "state": r.state.name(),
+            "error": r.error,
+            "streams": r.streams,
+            "frames_sent": r.frames_sent,
+            "frames_dropped": r.frames_dropped,
+        });
+    }
+    #[cfg(not(feature = "rerun"))]
+    let _ = &inner.rerun_live;
+    Value::Null
 }

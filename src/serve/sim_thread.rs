@@ -205,6 +205,8 @@ impl Runner {
                     recording: None,
                     record_error: None,
                     record_stopped: None,
+                    #[cfg(feature = "rerun")]
+                    live: None,
                     quit: false,
                 };
                 sim.reschedule();
@@ -388,6 +390,9 @@ struct Sim {
     record_error: Option<String>,
     /// Why the last recording stopped by itself (its size cap), if it did.
     record_stopped: Option<String>,
+    /// The live Rerun stream (`--rerun-connect`), beside any recording.
+    #[cfg(feature = "rerun")]
+    live: Option<crate::io::rerun::LiveStream>,
     quit: bool,
 }
 
@@ -468,6 +473,10 @@ impl Sim {
             }
         }
         let _ = self.finish_recording();
+        #[cfg(feature = "rerun")]
+        if let Some(l) = &mut self.live {
+            l.finish(&self.session);
+        }
     }
 
     /// Runs one command between two chunks of steps. The stats watch is
@@ -528,6 +537,15 @@ impl Sim {
             Command::StopRecording(r) => {
                 let v = self.stop_recording();
                 answer(self, r, v);
+            }
+            #[cfg(feature = "rerun")]
+            Command::StreamRerun(target, status, r) => {
+                let mut live = crate::io::rerun::LiveStream::start(target, status, &self.session);
+                // The current state at once, so a paused server shows too.
+                let frame = self.session.frame();
+                live.frame(&self.session, &frame);
+                self.live = Some(live);
+                answer(self, r, ());
             }
             Command::Clock(r) => {
                 let v = self.clock();
@@ -642,7 +660,11 @@ impl Sim {
         if !self.session.world.check_and_snapshot() {
             return;
         }
-        if self.recording.is_some() {
+        #[cfg(feature = "rerun")]
+        let streaming = self.live.is_some();
+        #[cfg(not(feature = "rerun"))]
+        let streaming = false;
+        if self.recording.is_some() || streaming {
             let diag = self.session.world.diagnostics();
             let frame = self.session.frame_with(diag);
             self.record(&frame);
@@ -853,6 +875,11 @@ impl Sim {
             let st = &self.session.world.state;
             r.sink.log_params(&p, st.t, st.step);
         }
+        #[cfg(feature = "rerun")]
+        if let Some(l) = &mut self.live {
+            let st = &self.session.world.state;
+            l.log_params(&p, st.t, st.step);
+        }
         // Δt sets the real-time period; the scheme and k the cost of a step.
         self.step_cost = None;
         self.reschedule();
@@ -867,6 +894,11 @@ impl Sim {
         session.scene_gen = self.session.scene_gen.wrapping_add(1);
         self.session = session;
         self.info = info;
+        #[cfg(feature = "rerun")]
+        if let Some(l) = &mut self.live {
+            // A new recording in the viewer for the new scene.
+            l.restart(&self.session);
+        }
         self.step_cost = None;
         self.restart_clocks();
         self.publish_now();
@@ -887,6 +919,10 @@ impl Sim {
     /// Feeds a frame to the recording; a failing sink ends the recording and
     /// leaves its reason in the stats (the simulation goes on).
     fn record(&mut self, frame: &Frame) {
+        #[cfg(feature = "rerun")]
+        if let Some(l) = &mut self.live {
+            l.frame(&self.session, frame);
+        }
         #[cfg(feature = "rerun")]
         if let Some(r) = &mut self.recording {
             if let Err(e) = crate::run::sink::FrameSink::frame(&mut r.sink, &self.session, frame) {

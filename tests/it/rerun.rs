@@ -371,3 +371,560 @@ fn sigterm_during_a_recording_leaves_a_verified_file() {
         "frames were recorded: {back}"
     );
 }
+
+// ---------------------------------------------------------------------------
+// Live Rerun (`--rerun-connect`): the same entities streamed over gRPC to an
+// official 0.36.3 `rerun` process that saves what it receives
+// (`rerun --port P --save FILE`, no viewer window), read back as above.
+
+/// A free TCP port on loopback (bound and released: nothing listens on it
+/// afterwards, barring a race with another process).
+fn free_port() -> u16 {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind port 0");
+    l.local_addr().unwrap().port()
+}
+
+/// An official `rerun` process receiving gRPC streams into an `.rrd` file.
+struct RerunReceiver {
+    child: std::process::Child,
+    port: u16,
+    file: PathBuf,
+}
+
+impl RerunReceiver {
+    /// Starts `rerun --port P --save FILE` and waits until it listens.
+    fn start(dir: &Path) -> RerunReceiver {
+        let port = free_port();
+        let file = dir.join("received.rrd");
+        let log = std::fs::File::create(dir.join("rerun-receiver.log")).unwrap();
+        // Its own process group: the venv's `rerun` is a Python wrapper
+        // around the real binary, and a SIGINT to the group (what Ctrl-C
+        // does) reaches both.
+        use std::os::unix::process::CommandExt;
+        let child = Command::new(rerun_cli())
+            .process_group(0)
+            .args(["--bind", "127.0.0.1", "--port", &port.to_string(), "--save"])
+            .arg(&file)
+            .stdout(std::process::Stdio::null())
+            .stderr(log)
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start the rerun receiver: {e}; {SETUP}"));
+        let mut r = RerunReceiver { child, port, file };
+        let t0 = std::time::Instant::now();
+        while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+            if let Some(s) = r.child.try_wait().unwrap() {
+                panic!("the rerun receiver exited ({s}) before listening on {port}");
+            }
+            assert!(
+                t0.elapsed().as_secs() < 60,
+                "the rerun receiver did not listen within 60 s"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+        r
+    }
+
+    fn addr(&self) -> String {
+        format!("127.0.0.1:{}", self.port)
+    }
+
+    /// Stops the receiver (SIGINT, as Ctrl-C) and returns its file once the
+    /// process has exited.
+    fn stop(mut self) -> PathBuf {
+        self.interrupt();
+        self.file.clone()
+    }
+
+    /// SIGINT to the receiver's process group, then waits until every
+    /// process of the group has exited (the wrapper exits first); after
+    /// 30 s, SIGKILL.
+    fn interrupt(&mut self) {
+        let group = format!("-{}", self.child.id());
+        let signal = |sig: &str| {
+            Command::new("kill")
+                .args([sig, "--", &group])
+                .stderr(std::process::Stdio::null())
+                .status()
+                .is_ok_and(|s| s.success())
+        };
+        if !signal("-INT") {
+            let _ = self.child.wait();
+            return;
+        }
+        let t0 = std::time::Instant::now();
+        loop {
+            let _ = self.child.try_wait();
+            if !signal("-0") {
+                break;
+            }
+            if t0.elapsed().as_secs() > 30 {
+                signal("-KILL");
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+        let _ = self.child.wait();
+    }
+}
+
+impl Drop for RerunReceiver {
+    fn drop(&mut self) {
+        self.interrupt();
+    }
+}
+
+/// `drape run SCENE --steps N --json` with extra flags: (exit code, report
+/// or Null, stderr).
+fn drape_run_with(scene: &Path, steps: u64, extra: &[&str]) -> (Option<i32>, Value, String) {
+    let out = run(Command::new(env!("CARGO_BIN_EXE_drape"))
+        .arg("run")
+        .arg(scene)
+        .args(["--steps", &steps.to_string(), "--json"])
+        .args(extra));
+    let report = serde_json::from_slice(&out.stdout).unwrap_or(Value::Null);
+    (
+        out.status.code(),
+        report,
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// The read-back's per-entity summary without what only a file has.
+fn entity_summary(back: &Value) -> Value {
+    serde_json::json!({
+        "application_id": back["application_id"],
+        "recordings": back["recordings"],
+        "static_entities": back["static_entities"],
+        "temporal_entities": back["temporal_entities"],
+        "timelines": back["timelines"],
+        "rows": back["rows"],
+        "steps": back["steps"],
+        "cloth_vertex_counts": back["cloth_vertex_counts"],
+        "cloth_normal_counts": back["cloth_normal_counts"],
+        "cloth_triangles": back["cloth_triangles"],
+    })
+}
+
+/// `drape run --rerun-connect` streams exactly what `--rrd` writes: the
+/// same entities, timelines, rows per entity at the same steps, vertex
+/// counts, topology, for a surface with probes and for curves with
+/// obstacles.
+#[test]
+fn live_run_streams_what_the_file_recorder_writes() {
+    let dir = scratch("live-run");
+    let chain = dir.join("chain.json");
+    std::fs::write(
+        &chain,
+        r#"{
+          "name": "chain_on_ball",
+          "mesh": {"kind": "chain", "start": [-1, 0, 0], "end": [1, 0, 0], "segments": 20},
+          "material": {"model": "fabric", "k": 1000, "m": 0.1, "kappa": 0.1},
+          "pin": {"vertices": [0, 20]},
+          "drive": {"gravity": [0, 0, -9.81]},
+          "integrator": {"scheme": "rk4", "dt": "auto", "omega_dt": 0.1},
+          "collision": {"obstacles": [{"kind": "sphere", "center": [0, 0, -0.4], "radius": 0.3}]},
+          "duration": 0.2,
+          "output": {"fps": 60}
+        }"#,
+    )
+    .unwrap();
+    for (name, scene, steps) in [
+        ("drum", repo().join("scenes/drum.json"), 400),
+        ("chain", chain, 200),
+    ] {
+        let sub = dir.join(name);
+        std::fs::create_dir_all(&sub).unwrap();
+        let receiver = RerunReceiver::start(&sub);
+        let rrd = sub.join("file.rrd");
+        let rrd_arg = rrd.display().to_string();
+        let addr = receiver.addr();
+        let (code, report, err) =
+            drape_run_with(&scene, steps, &["--rrd", &rrd_arg, "--rerun-connect", &addr]);
+        assert_eq!(code, Some(0), "{name}: drape run failed: {err}");
+        assert!(
+            err.trim().is_empty(),
+            "{name}: no warning with a viewer there: {err}"
+        );
+        // Fewer frames than the sink's queue: none may be dropped.
+        let frames = report["frames"].as_u64().unwrap();
+        assert!((2..64).contains(&frames), "{name}: {frames} frames");
+
+        let live = read_back(&receiver.stop());
+        let file = read_back(&rrd);
+        assert_eq!(live["recordings"], 1, "{name}: {live}");
+        assert_eq!(live["application_id"], "drape");
+        assert_eq!(
+            entity_summary(&live),
+            entity_summary(&file),
+            "{name}: live vs file"
+        );
+        let first = strings(&live["temporal_entities"])[0];
+        assert_eq!(
+            live["rows"][first].as_u64(),
+            Some(frames),
+            "{name}: rows of {first}"
+        );
+    }
+}
+
+/// Nothing listening at ADDR: the run completes at full speed, exit code
+/// 0, its report on stdout, and exactly one warning line naming the URL.
+#[test]
+fn live_run_without_a_viewer_warns_once_and_completes() {
+    let port = free_port();
+    let t0 = std::time::Instant::now();
+    let (code, report, err) = drape_run_with(
+        &repo().join("scenes/drum.json"),
+        2000,
+        &["--rerun-connect", &format!("127.0.0.1:{port}")],
+    );
+    let wall = t0.elapsed().as_secs_f64();
+    assert_eq!(code, Some(0), "{err}");
+    assert_eq!(report["steps"], 2000, "{report}");
+    let lines: Vec<&str> = err.lines().collect();
+    assert_eq!(lines.len(), 1, "one warning line: {err}");
+    let url = format!("rerun+http://127.0.0.1:{port}/proxy");
+    assert!(
+        lines[0].starts_with("warning: live Rerun: no viewer at ") && lines[0].contains(&url),
+        "{err}"
+    );
+    // No wait for the viewer: the process takes little more than the run.
+    assert!(
+        wall < report["wall_s"].as_f64().unwrap() + 2.5,
+        "the run took {wall:.2} s for {} s of stepping",
+        report["wall_s"]
+    );
+}
+
+/// A malformed `--rerun-connect` is bad input: exit code 2 with one line
+/// naming the flag, for `run` and `serve`, before anything starts.
+#[test]
+fn bad_rerun_connect_addr_is_exit_code_2() {
+    for bad in [
+        "",
+        "localhost",
+        "127.0.0.1:0",
+        "127.0.0.1:99999",
+        "127.0.0.1:port",
+        ":9876",
+        "http://127.0.0.1:9876/proxy",
+        "rerun+http://127.0.0.1:9876/catalog",
+    ] {
+        for cmd in [
+            vec!["run", "scenes/drum.json", "--steps", "10"],
+            vec!["serve", "drum", "--addr", "127.0.0.1:0"],
+        ] {
+            let out = run(Command::new(env!("CARGO_BIN_EXE_drape"))
+                .args(&cmd)
+                .args(["--rerun-connect", bad])
+                .current_dir(repo()));
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert_eq!(
+                out.status.code(),
+                Some(2),
+                "{cmd:?} --rerun-connect {bad:?}: {err}"
+            );
+            assert!(err.starts_with("error: --rerun-connect: "), "{bad:?}: {err}");
+            assert_eq!(err.lines().count(), 1, "{bad:?}: one line: {err}");
+            assert!(out.stdout.is_empty(), "{bad:?}: nothing started");
+        }
+    }
+    // The forms the SDK takes.
+    for good in [
+        "127.0.0.1:9876",
+        "localhost:9876",
+        "[::1]:9876",
+        "rerun+http://127.0.0.1:9876/proxy",
+        "rerun://viewer.example:443/proxy",
+    ] {
+        let t = drape::io::rerun::LiveTarget::parse(good).unwrap_or_else(|e| panic!("{good}: {e}"));
+        assert!(t.url().ends_with("/proxy"), "{good} -> {}", t.url());
+    }
+    assert_eq!(
+        drape::io::rerun::LiveTarget::parse("127.0.0.1:9876")
+            .unwrap()
+            .url(),
+        "rerun+http://127.0.0.1:9876/proxy"
+    );
+}
+
+/// Warnings `viewer_that_goes_away_is_reported_once` saw.
+static WARNINGS: std::sync::Mutex<Vec<String>> = std::sync::Mutex::new(Vec::new());
+
+/// A viewer that goes away mid-stream: reported once, state `lost`, and
+/// from then on frames cost the caller nothing (no blocking on the dead
+/// connection), and `finish` returns promptly.
+#[test]
+fn viewer_that_goes_away_is_reported_once() {
+    use drape::io::rerun::{LiveState, LiveStatus, LiveTarget};
+    use std::sync::Arc;
+    use std::time::{Duration, Instant};
+    let dir = scratch("live-lost");
+    let receiver = RerunReceiver::start(&dir);
+    let target = LiveTarget::parse(&receiver.addr()).unwrap();
+    let status = Arc::new(LiveStatus::new(&target, |m| {
+        WARNINGS.lock().unwrap().push(m.to_string())
+    }));
+    let scene = drape::scene::load(&repo().join("scenes/drum.json")).unwrap();
+    let mut session = Session::new(scene);
+    let mut sink = RerunSink::connect(&target, status.clone(), &session).unwrap();
+    let per = session.steps_per_frame();
+    let frame = |session: &mut Session, sink: &mut RerunSink| {
+        let f = session.frame();
+        let t = Instant::now();
+        sink.frame(session, &f).unwrap();
+        session.step_n(per);
+        t.elapsed()
+    };
+    let t0 = Instant::now();
+    while status.report().state != LiveState::Streaming {
+        assert!(t0.elapsed() < Duration::from_secs(20), "{:?}", status.report());
+        frame(&mut session, &mut sink);
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    for _ in 0..5 {
+        frame(&mut session, &mut sink);
+    }
+    drop(receiver); // SIGINT: the viewer goes away.
+    let t0 = Instant::now();
+    let mut slowest = Duration::ZERO;
+    while status.report().state != LiveState::Lost {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "not noticed: {:?}",
+            status.report()
+        );
+        slowest = slowest.max(frame(&mut session, &mut sink));
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    for _ in 0..200 {
+        slowest = slowest.max(frame(&mut session, &mut sink));
+    }
+    assert!(slowest < Duration::from_millis(500), "a frame took {slowest:?}");
+    let t = Instant::now();
+    sink.finish(&session).unwrap();
+    assert!(
+        t.elapsed() < Duration::from_secs(2),
+        "finish took {:?}",
+        t.elapsed()
+    );
+    let r = status.report();
+    assert!(r.frames_sent >= 5, "{r:?}");
+    assert!(r.error.as_deref().unwrap_or("").contains(&target.url()), "{r:?}");
+    let w = WARNINGS.lock().unwrap();
+    assert_eq!(w.len(), 1, "one warning: {w:?}");
+    assert!(w[0].starts_with("live Rerun: lost the viewer at "), "{w:?}");
+}
+
+/// A `drape serve` process started by a test, its stderr in a file.
+struct Served {
+    child: std::process::Child,
+    addr: String,
+    stderr: PathBuf,
+    rt: tokio::runtime::Runtime,
+}
+
+impl Served {
+    fn start(dir: &Path, extra: &[&str]) -> Served {
+        use std::io::{BufRead, BufReader};
+        let stderr = dir.join("serve.stderr");
+        let mut child = Command::new(env!("CARGO_BIN_EXE_drape"))
+            .arg("serve")
+            .arg(repo().join("scenes/drum.json"))
+            .args(["--addr", "127.0.0.1:0", "--fast", "--recordings"])
+            .arg(dir.join("recordings"))
+            .args(extra)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::fs::File::create(&stderr).unwrap())
+            .spawn()
+            .expect("drape serve starts");
+        let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+        let first = lines.next().expect("a line").expect("text");
+        let addr = first
+            .strip_prefix("listening on http://")
+            .unwrap_or_else(|| panic!("first line: {first}"))
+            .to_string();
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        Served {
+            child,
+            addr,
+            stderr,
+            rt,
+        }
+    }
+
+    fn get(&self, path: &str) -> Value {
+        self.rt.block_on(async {
+            reqwest::get(format!("http://{}{path}", self.addr))
+                .await
+                .expect("GET")
+                .json::<Value>()
+                .await
+                .expect("JSON")
+        })
+    }
+
+    fn post(&self, path: &str, body: Value) -> (u16, Value) {
+        self.rt.block_on(async {
+            let r = reqwest::Client::new()
+                .post(format!("http://{}{path}", self.addr))
+                .json(&body)
+                .send()
+                .await
+                .expect("POST");
+            (
+                r.status().as_u16(),
+                r.json::<Value>().await.unwrap_or(Value::Null),
+            )
+        })
+    }
+
+    /// Polls `GET /api/stats` until `ok` holds for its `rerun_live` (60 s at most).
+    fn wait_live(&self, what: &str, ok: impl Fn(&Value) -> bool) -> Value {
+        let t0 = std::time::Instant::now();
+        loop {
+            let live = self.get("/api/stats")["rerun_live"].clone();
+            if ok(&live) {
+                return live;
+            }
+            assert!(t0.elapsed().as_secs() < 60, "{what}: rerun_live {live}");
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+    }
+
+    /// SIGTERM, then the exit status (60 s at most).
+    fn stop(mut self) -> std::process::ExitStatus {
+        let _ = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status();
+        let t0 = std::time::Instant::now();
+        loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                return s;
+            }
+            assert!(
+                t0.elapsed().as_secs() < 60,
+                "drape serve did not stop within 60 s"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+    }
+}
+
+impl Drop for Served {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// `drape serve --rerun-connect`: streams from launch, a new recording in
+/// the viewer per scene, beside a `POST /api/record` file recording; its
+/// state is `rerun_live` in `GET /api/stats`.
+#[test]
+fn live_serve_streams_each_scene_beside_a_file_recording() {
+    let dir = scratch("live-serve");
+    let receiver = RerunReceiver::start(&dir);
+    let served = Served::start(&dir, &["--rerun-connect", &receiver.addr()]);
+    let url = format!("rerun+http://{}/proxy", receiver.addr());
+    let live = served.wait_live("first scene", |l| {
+        l["state"] == "streaming" && l["frames_sent"].as_u64().unwrap_or(0) > 5
+    });
+    assert_eq!(live["url"], url.as_str());
+    assert_eq!(live["streams"], 1);
+    assert_eq!(live["error"], Value::Null);
+
+    let (status, rec) = served.post("/api/record", serde_json::json!({"action": "start"}));
+    assert_eq!(status, 200, "{rec}");
+    let (status, body) = served.post("/api/scene", serde_json::json!({"name": "square_drum"}));
+    assert_eq!(status, 200, "{body}");
+    let sent = served.get("/api/stats")["rerun_live"]["frames_sent"]
+        .as_u64()
+        .unwrap();
+    served.wait_live("second scene", |l| {
+        l["streams"] == 2 && l["state"] == "streaming" && l["frames_sent"].as_u64().unwrap() > sent + 5
+    });
+    // The file recording of the first scene finished at the load.
+    verify(&dir.join("recordings").join(rec["file"].as_str().unwrap()));
+
+    let exit = served.stop();
+    assert!(exit.success(), "exit status after SIGTERM: {exit}");
+    let recs = read_back_each(&receiver.stop());
+    let recs = recs.as_array().unwrap();
+    assert_eq!(recs.len(), 2, "one recording per scene: {recs:?}");
+    // The drum's 1801 vertices in one, the 32 × 32 square drum's in the
+    // other, every row (in either order: the first scene's stream finishes
+    // in the background while the second starts).
+    let mut sizes = Vec::new();
+    for r in recs {
+        let counts = u64s(&r["cloth_vertex_counts"]);
+        assert!(counts.len() > 2, "{r}");
+        assert!(counts.iter().all(|&c| c == counts[0]), "{counts:?}");
+        sizes.push(counts[0]);
+        for e in ["/", "/cloth", "/energy/total", "/params/k", "/probes/sample/d_n"] {
+            assert!(strings(&r["entities"]).contains(&e), "{e}: {r}");
+        }
+    }
+    sizes.sort();
+    assert_eq!(sizes, [1024, 1801]);
+}
+
+/// Per recording in an `.rrd` file (the read-back script reads the first
+/// only): its entities and the vertex count of each `/cloth` row.
+fn read_back_each(rrd: &Path) -> Value {
+    const SCRIPT: &str = r#"
+import json, sys
+from rerun.experimental import RrdReader
+reader = RrdReader(sys.argv[1])
+out = []
+for rec in reader.recordings():
+    entities, counts = set(), []
+    for ch in reader.stream(store=rec):
+        entities.add(ch.entity_path)
+        batch = ch.to_record_batch()
+        if ch.entity_path == "/cloth" and not ch.is_static and "Mesh3D:vertex_positions" in batch.schema.names:
+            counts += [0 if v is None else len(v) for v in batch.column("Mesh3D:vertex_positions").to_pylist()]
+    out.append({"entities": sorted(entities), "cloth_vertex_counts": counts})
+print(json.dumps(out))
+"#;
+    let out = run(Command::new(python(&rerun_cli())).args(["-c", SCRIPT]).arg(rrd));
+    assert!(
+        out.status.success(),
+        "read-back failed: {}; {SETUP}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("read-back prints JSON")
+}
+
+/// `drape serve --rerun-connect` with no viewer there: the server runs at
+/// full speed, `rerun_live` says `unreachable` and why, and the log has
+/// one warning, not one per scene.
+#[test]
+fn live_serve_without_a_viewer_reports_once_and_runs() {
+    let dir = scratch("live-serve-none");
+    let port = free_port();
+    let served = Served::start(&dir, &["--rerun-connect", &format!("127.0.0.1:{port}")]);
+    let url = format!("rerun+http://127.0.0.1:{port}/proxy");
+    let live = served.wait_live("no viewer", |l| l["state"] == "unreachable");
+    assert!(live["error"].as_str().unwrap().contains(&url), "{live}");
+    let s0 = served.get("/api/stats")["steps"].as_u64().unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let s1 = served.get("/api/stats")["steps"].as_u64().unwrap();
+    assert!(s1 > s0, "the simulation goes on: {s0} -> {s1}");
+
+    let (status, body) = served.post("/api/scene", serde_json::json!({"name": "square_drum"}));
+    assert_eq!(status, 200, "{body}");
+    served.wait_live("second scene", |l| {
+        l["streams"] == 2 && l["state"] == "unreachable"
+    });
+    let stderr_path = served.stderr.clone();
+    let exit = served.stop();
+    assert!(exit.success(), "exit status after SIGTERM: {exit}");
+    let log = std::fs::read_to_string(stderr_path).unwrap();
+    let warnings: Vec<&str> = log.lines().filter(|l| l.contains("live Rerun")).collect();
+    assert_eq!(warnings.len(), 1, "one warning: {warnings:?}");
+    assert!(warnings[0].contains(&url), "{warnings:?}");
+}
