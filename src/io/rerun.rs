@@ -431,8 +431,11 @@ fn probe_paths(session: &Session) -> Vec<[EntityPath; 3]> {
 /// so that a live writer can log it after connecting, on its own thread.
 #[derive(Debug, Clone, Default)]
 struct Statics {
-    obstacles: Vec<(EntityPath, Vec<[f32; 3]>, Vec<[u32; 3]>)>,
+    obstacles: Vec<ObstacleMesh>,
 }
+
+/// An obstacle's entity, vertex positions (m) and triangles.
+type ObstacleMesh = (EntityPath, Vec<[f32; 3]>, Vec<[u32; 3]>);
 
 impl Statics {
     fn of(session: &Session) -> Statics {

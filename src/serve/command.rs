@@ -60,6 +60,13 @@ pub enum Command {
     Quit,
 }
 
+/// The sim thread's live Rerun stream (none can exist without the `rerun`
+/// feature).
+#[cfg(feature = "rerun")]
+pub type LiveSlot = crate::io::rerun::LiveStream;
+#[cfg(not(feature = "rerun"))]
+pub type LiveSlot = std::convert::Infallible;
+
 /// A scene built off the sim thread, with its fixed description.
 #[derive(Debug)]
 pub struct NewScene {

@@ -205,7 +205,6 @@ impl Runner {
                     recording: None,
                     record_error: None,
                     record_stopped: None,
-                    #[cfg(feature = "rerun")]
                     live: None,
                     quit: false,
                 };
@@ -391,8 +390,7 @@ struct Sim {
     /// Why the last recording stopped by itself (its size cap), if it did.
     record_stopped: Option<String>,
     /// The live Rerun stream (`--rerun-connect`), beside any recording.
-    #[cfg(feature = "rerun")]
-    live: Option<crate::io::rerun::LiveStream>,
+    live: Option<crate::serve::command::LiveSlot>,
     quit: bool,
 }
 
@@ -540,11 +538,11 @@ impl Sim {
             }
             #[cfg(feature = "rerun")]
             Command::StreamRerun(target, status, r) => {
-                let mut live = crate::io::rerun::LiveStream::start(target, status, &self.session);
-                // The current state at once, so a paused server shows too.
-                let frame = self.session.frame();
-                live.frame(&self.session, &frame);
-                self.live = Some(live);
+                self.live = Some(crate::io::rerun::LiveStream::start(
+                    target,
+                    status,
+                    &mut self.session,
+                ));
                 answer(self, r, ());
             }
             Command::Clock(r) => {
@@ -660,11 +658,7 @@ impl Sim {
         if !self.session.world.check_and_snapshot() {
             return;
         }
-        #[cfg(feature = "rerun")]
-        let streaming = self.live.is_some();
-        #[cfg(not(feature = "rerun"))]
-        let streaming = false;
-        if self.recording.is_some() || streaming {
+        if self.recording.is_some() || self.live.is_some() {
             let diag = self.session.world.diagnostics();
             let frame = self.session.frame_with(diag);
             self.record(&frame);

@@ -572,13 +572,14 @@ fn live_run_streams_what_the_file_recorder_writes() {
 #[test]
 fn live_run_without_a_viewer_warns_once_and_completes() {
     let port = free_port();
-    let t0 = std::time::Instant::now();
-    let (code, report, err) = drape_run_with(
-        &repo().join("scenes/drum.json"),
-        2000,
-        &["--rerun-connect", &format!("127.0.0.1:{port}")],
-    );
-    let wall = t0.elapsed().as_secs_f64();
+    let drum = repo().join("scenes/drum.json");
+    let timed = |extra: &[&str]| {
+        let t0 = std::time::Instant::now();
+        let out = drape_run_with(&drum, 2000, extra);
+        (out, t0.elapsed().as_secs_f64())
+    };
+    let (_, wall_plain) = timed(&[]);
+    let ((code, report, err), wall) = timed(&["--rerun-connect", &format!("127.0.0.1:{port}")]);
     assert_eq!(code, Some(0), "{err}");
     assert_eq!(report["steps"], 2000, "{report}");
     let lines: Vec<&str> = err.lines().collect();
@@ -588,11 +589,11 @@ fn live_run_without_a_viewer_warns_once_and_completes() {
         lines[0].starts_with("warning: live Rerun: no viewer at ") && lines[0].contains(&url),
         "{err}"
     );
-    // No wait for the viewer: the process takes little more than the run.
+    // No wait for the viewer (the writer would wait 3 s for a connection):
+    // the process takes about as long as without the flag.
     assert!(
-        wall < report["wall_s"].as_f64().unwrap() + 2.5,
-        "the run took {wall:.2} s for {} s of stepping",
-        report["wall_s"]
+        wall < wall_plain + 2.0,
+        "{wall:.2} s with --rerun-connect, {wall_plain:.2} s without"
     );
 }
 

@@ -505,14 +505,17 @@ pub struct LiveStream {
 }
 
 impl LiveStream {
-    /// Starts streaming `session`.
-    pub fn start(target: LiveTarget, status: Arc<LiveStatus>, session: &Session) -> LiveStream {
+    /// Starts streaming `session`, with its current state as the first
+    /// frame (so that a paused server shows too).
+    pub fn start(target: LiveTarget, status: Arc<LiveStatus>, session: &mut Session) -> LiveStream {
         let mut s = LiveStream {
             target,
             status,
             sink: None,
         };
         s.restart(session);
+        let diag = session.world.diagnostics();
+        s.frame(session, &session.frame_with(diag));
         s
     }
 
