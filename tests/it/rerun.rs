@@ -428,9 +428,18 @@ impl RerunReceiver {
         format!("127.0.0.1:{}", self.port)
     }
 
-    /// Stops the receiver (SIGINT, as Ctrl-C) and returns its file once the
-    /// process has exited.
+    /// Stops the receiver (SIGINT, as Ctrl-C) once its file has stopped
+    /// growing (a sender that exited may still have data in flight to
+    /// it), and returns the file once the process has exited.
     fn stop(mut self) -> PathBuf {
+        let t0 = std::time::Instant::now();
+        let (mut last, mut still) = (0, 0);
+        while still < 10 && t0.elapsed().as_secs() < 30 {
+            std::thread::sleep(std::time::Duration::from_millis(100));
+            let size = std::fs::metadata(&self.file).map_or(0, |m| m.len());
+            still = if size > 0 && size == last { still + 1 } else { 0 };
+            last = size;
+        }
         self.interrupt();
         self.file.clone()
     }
