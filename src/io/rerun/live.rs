@@ -566,3 +566,97 @@ impl LiveStream {
         &self.status
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    static SEEN: Mutex<Vec<String>> = Mutex::new(Vec::new());
+
+    /// The server opens one stream per scene: a viewer that stays away is
+    /// reported once, not at every load; a stream that reached the viewer
+    /// re-arms the warning; a replaced stream cannot overwrite the state of
+    /// the one after it.
+    #[test]
+    fn failures_warn_once_until_a_stream_reaches_the_viewer() {
+        let t = LiveTarget::parse("127.0.0.1:9").unwrap();
+        let s = LiveStatus::new(&t, |m| SEEN.lock().unwrap().push(m.to_string()));
+        let a = s.begin();
+        s.fail(a, LiveState::Unreachable, "a".into());
+        let b = s.begin();
+        assert_eq!(s.report().state, LiveState::Connecting);
+        s.fail(b, LiveState::Unreachable, "b".into());
+        assert_eq!(*SEEN.lock().unwrap(), ["a"]);
+        let r = s.report();
+        assert_eq!(
+            (r.state, r.error.as_deref(), r.streams),
+            (LiveState::Unreachable, Some("b"), 2)
+        );
+
+        s.fail(a, LiveState::Lost, "stale".into());
+        s.set(a, LiveState::Closed);
+        assert_eq!(s.report().error.as_deref(), Some("b"));
+        assert_eq!(s.report().state, LiveState::Unreachable);
+
+        let c = s.begin();
+        s.set(c, LiveState::Streaming);
+        assert!(s.is(c, LiveState::Streaming) && !s.is(b, LiveState::Streaming));
+        s.fail(c, LiveState::Lost, "c".into());
+        assert_eq!(*SEEN.lock().unwrap(), ["a", "c"]);
+    }
+
+    #[test]
+    fn addresses_become_proxy_urls() {
+        for (addr, url, host, port) in [
+            (
+                "127.0.0.1:9876",
+                "rerun+http://127.0.0.1:9876/proxy",
+                "127.0.0.1",
+                9876,
+            ),
+            (
+                " localhost:9000 ",
+                "rerun+http://localhost:9000/proxy",
+                "localhost",
+                9000,
+            ),
+            ("[::1]:9876", "rerun+http://[::1]:9876/proxy", "::1", 9876),
+            (
+                "rerun+http://10.0.0.2:1234/proxy",
+                "rerun+http://10.0.0.2:1234/proxy",
+                "10.0.0.2",
+                1234,
+            ),
+        ] {
+            let t = LiveTarget::parse(addr).unwrap_or_else(|e| panic!("{addr}: {e}"));
+            assert_eq!(t.url(), url, "{addr}");
+            assert_eq!(t.host_port(), (host.to_string(), port), "{addr}");
+        }
+        for bad in [
+            "",
+            "9876",
+            "host:",
+            "host:70000",
+            "a b:1",
+            "rerun+http://h:1/catalog",
+            "ftp://h:1/proxy",
+        ] {
+            let e = LiveTarget::parse(bad).unwrap_err();
+            assert!(!e.is_empty(), "{bad}");
+        }
+    }
+
+    /// Nothing listening: the probe says so at once (no SDK retry loop).
+    #[test]
+    fn probe_of_a_closed_port_fails_fast() {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let t = LiveTarget::parse(&format!("127.0.0.1:{port}")).unwrap();
+        let t0 = Instant::now();
+        assert!(probe(&t).is_err());
+        assert!(t0.elapsed() < CONNECT_WAIT, "{:?}", t0.elapsed());
+    }
+}
