@@ -54,7 +54,7 @@ use std::time::Duration;
 use rerun::{EntityPath, EntityPathPart, RecordingStream};
 
 mod live;
-pub use live::{LiveReport, LiveState, LiveStatus, LiveStream, LiveTarget};
+pub use live::{CONNECT_WAIT, FINISH_WAIT, LiveReport, LiveState, LiveStatus, LiveStream, LiveTarget};
 
 use crate::run::frame::Frame;
 use crate::run::session::Session;

@@ -938,3 +938,33 @@ fn live_serve_without_a_viewer_reports_once_and_runs() {
     assert_eq!(warnings.len(), 1, "one warning: {warnings:?}");
     assert!(warnings[0].contains(&url), "{warnings:?}");
 }
+
+/// A "viewer" that accepts the connection and then never reads (a stalled
+/// or frozen process): the run still completes, exit code 0, with one
+/// warning, and waits for it at most the live sink's finish bound.
+#[test]
+fn live_run_with_a_stalled_viewer_ends_within_the_finish_bound() {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    // Accepts and holds every connection, reading and writing nothing.
+    std::thread::spawn(move || {
+        let mut held = Vec::new();
+        for c in listener.incoming().flatten() {
+            held.push(c);
+        }
+    });
+    let drum = repo().join("scenes/drum.json");
+    let t0 = std::time::Instant::now();
+    let (code, report, err) = drape_run_with(&drum, 400, &["--rerun-connect", &format!("127.0.0.1:{port}")]);
+    let wall = t0.elapsed();
+    assert_eq!(code, Some(0), "{err}");
+    assert_eq!(report["steps"], 400, "{report}");
+    let lines: Vec<&str> = err.lines().collect();
+    assert_eq!(lines.len(), 1, "one warning line: {err}");
+    assert!(
+        lines[0].starts_with("warning: live Rerun: ") && lines[0].contains(&format!("127.0.0.1:{port}")),
+        "{err}"
+    );
+    let bound = drape::io::rerun::FINISH_WAIT + std::time::Duration::from_secs(10);
+    assert!(wall < bound, "took {wall:?}");
+}
