@@ -205,6 +205,7 @@ impl Runner {
                     recording: None,
                     record_error: None,
                     record_stopped: None,
+                    live: None,
                     quit: false,
                 };
                 sim.reschedule();
@@ -388,6 +389,8 @@ struct Sim {
     record_error: Option<String>,
     /// Why the last recording stopped by itself (its size cap), if it did.
     record_stopped: Option<String>,
+    /// The live Rerun stream (`--rerun-connect`), beside any recording.
+    live: Option<crate::serve::command::LiveSlot>,
     quit: bool,
 }
 
@@ -468,6 +471,10 @@ impl Sim {
             }
         }
         let _ = self.finish_recording();
+        #[cfg(feature = "rerun")]
+        if let Some(l) = &mut self.live {
+            l.finish(&self.session);
+        }
     }
 
     /// Runs one command between two chunks of steps. The stats watch is
@@ -528,6 +535,15 @@ impl Sim {
             Command::StopRecording(r) => {
                 let v = self.stop_recording();
                 answer(self, r, v);
+            }
+            #[cfg(feature = "rerun")]
+            Command::StreamRerun(target, status, r) => {
+                self.live = Some(crate::io::rerun::LiveStream::start(
+                    target,
+                    status,
+                    &mut self.session,
+                ));
+                answer(self, r, ());
             }
             Command::Clock(r) => {
                 let v = self.clock();
@@ -642,7 +658,7 @@ impl Sim {
         if !self.session.world.check_and_snapshot() {
             return;
         }
-        if self.recording.is_some() {
+        if self.recording.is_some() || self.live.is_some() {
             let diag = self.session.world.diagnostics();
             let frame = self.session.frame_with(diag);
             self.record(&frame);
@@ -853,6 +869,11 @@ impl Sim {
             let st = &self.session.world.state;
             r.sink.log_params(&p, st.t, st.step);
         }
+        #[cfg(feature = "rerun")]
+        if let Some(l) = &mut self.live {
+            let st = &self.session.world.state;
+            l.log_params(&p, st.t, st.step);
+        }
         // Δt sets the real-time period; the scheme and k the cost of a step.
         self.step_cost = None;
         self.reschedule();
@@ -867,6 +888,11 @@ impl Sim {
         session.scene_gen = self.session.scene_gen.wrapping_add(1);
         self.session = session;
         self.info = info;
+        #[cfg(feature = "rerun")]
+        if let Some(l) = &mut self.live {
+            // A new recording in the viewer for the new scene.
+            l.restart(&self.session);
+        }
         self.step_cost = None;
         self.restart_clocks();
         self.publish_now();
@@ -887,6 +913,10 @@ impl Sim {
     /// Feeds a frame to the recording; a failing sink ends the recording and
     /// leaves its reason in the stats (the simulation goes on).
     fn record(&mut self, frame: &Frame) {
+        #[cfg(feature = "rerun")]
+        if let Some(l) = &mut self.live {
+            l.frame(&self.session, frame);
+        }
         #[cfg(feature = "rerun")]
         if let Some(r) = &mut self.recording {
             if let Err(e) = crate::run::sink::FrameSink::frame(&mut r.sink, &self.session, frame) {
