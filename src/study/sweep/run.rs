@@ -209,9 +209,12 @@ pub fn collect(
         .collect();
     let p = dir.join("table.csv");
     write_atomic(&p, csv.as_bytes()).map_err(|e| io_err(&p, e))?;
+    // The Markdown table is for reading: numbers to 4 significant digits
+    // (the CSV keeps every digit).
     let mut md = format!("| {} |\n|{}\n", header.join(" | "), "---|".repeat(header.len()));
     for r in &rows {
-        md.push_str(&format!("| {} |\n", r.join(" | ")));
+        let shown: Vec<String> = r.iter().map(|c| readable(c)).collect();
+        md.push_str(&format!("| {} |\n", shown.join(" | ")));
     }
     let p = dir.join("table.md");
     write_atomic(&p, md.as_bytes()).map_err(|e| io_err(&p, e))?;
@@ -299,4 +302,41 @@ fn plot_field(
         &[],
     )
     .map_err(|e| io_err(&p, e))
+}
+
+/// A table cell as shown in `table.md`: a non-integer number to 4
+/// significant digits (scientific outside 1e-3 … 1e5), anything else as is.
+fn readable(cell: &str) -> String {
+    let Ok(v) = cell.parse::<f64>() else {
+        return cell.to_string();
+    };
+    if !v.is_finite() || v == v.trunc() && v.abs() < 1e15 && !cell.contains(['e', 'E']) {
+        return cell.to_string();
+    }
+    let a = v.abs();
+    if (1e-3..1e5).contains(&a) {
+        let decimals = (3 - a.log10().floor() as i32).max(0) as usize;
+        format!("{v:.decimals$}")
+    } else {
+        format!("{v:.3e}")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::readable;
+
+    #[test]
+    fn markdown_cells_show_four_significant_digits() {
+        assert_eq!(readable("0.5534619541228487"), "0.5535");
+        assert_eq!(readable("231.7400685778487"), "231.7");
+        assert_eq!(readable("17.54662604403925"), "17.55");
+        assert_eq!(readable("0.00024"), "2.400e-4");
+        assert_eq!(readable("1.2e-9"), "1.200e-9");
+        assert_eq!(readable("300"), "300");
+        assert_eq!(readable("1.0"), "1.0");
+        assert_eq!(readable("rk4"), "rk4");
+        assert_eq!(readable("true"), "true");
+        assert_eq!(readable(""), "");
+    }
 }
