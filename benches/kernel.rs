@@ -10,6 +10,11 @@
 //!   in its two equivalent forms, the classical tableau with stage velocities
 //!   and the Nyström form drape takes for position-only forces (fewer
 //!   vector sweeps), measured side by side;
+//! - `damping/128x128/{accel,rk4}_{form}_{threads}t`: the 128×128 square drum
+//!   under gravity in each damping form of the scene format (`none`,
+//!   `dashpot`, `paper`, `air_drag`, `dashpot_air_drag`; κ = 2 /s, air drag
+//!   0.5 /s): one force evaluation (`ClothRhs::acceleration`: springs,
+//!   dashpots and per-vertex terms in one blocked pass) and one RK4 step;
 //! - `drum_step/...`: the drum scene stepped bare, through a `Session` (the
 //!   path with collision support compiled in, scene without obstacles), and
 //!   with an obstacle that is never touched, to show what the stage costs.
@@ -23,14 +28,20 @@ use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_m
 use drape::run::session::Session;
 use drape::scene::{self, Built};
 use drape::sim::ClothRhs;
-use drape::sim::integrate::{Integrator, Restricted, Scheme};
+use drape::sim::integrate::{Dynamics, Integrator, Restricted, Scheme};
 use drape::sim::model;
 
 fn square_drum_json(n: usize) -> String {
+    square_drum_damped_json(n, r#""kappa": 0.0"#, "")
+}
+
+/// The n×n square drum with `material` (κ and damping form) and `drive`
+/// fragments.
+fn square_drum_damped_json(n: usize, material: &str, drive: &str) -> String {
     format!(
         r#"{{"name": "square_drum_{n}", "mesh": {{"kind": "grid", "size": [1.0, 1.0], "cells": [{c}, {c}]}},
-            "material": {{"model": "fabric", "k": 1000, "m": 0.625, "kappa": 0.0}},
-            "pin": {{"boundary": true}},
+            "material": {{"model": "fabric", "k": 1000, "m": 0.625, {material}}},
+            "pin": {{"boundary": true}}, "drive": {{{drive}}},
             "initial": {{"perturb": {{"kind": "sine_bump", "amplitude": 0.05}}}},
             "integrator": {{"scheme": "rk4", "dt": "auto", "omega_dt": 0.1}}, "duration": 1.0}}"#,
         c = n - 1
@@ -38,8 +49,11 @@ fn square_drum_json(n: usize) -> String {
 }
 
 fn build_square(n: usize) -> Built {
-    let scene = scene::parse_str(&square_drum_json(n), "bench", std::path::Path::new("."))
-        .expect("bench scene is valid");
+    build_json(&square_drum_json(n))
+}
+
+fn build_json(json: &str) -> Built {
+    let scene = scene::parse_str(json, "bench", std::path::Path::new(".")).expect("bench scene is valid");
     scene::build(&scene)
 }
 
@@ -147,6 +161,73 @@ fn rk4_form(c: &mut Criterion) {
     g.finish();
 }
 
+/// The damping forms of the scene format, as (row name, `material`
+/// fragment, `drive` fragment); every form runs under gravity.
+const DAMPING_FORMS: [(&str, &str, &str); 5] = [
+    ("none", r#""kappa": 0.0"#, r#""gravity": [0, 0, -9.81]"#),
+    (
+        "dashpot",
+        r#""kappa": 2.0, "damping": "dashpot""#,
+        r#""gravity": [0, 0, -9.81]"#,
+    ),
+    (
+        "paper",
+        r#""kappa": 2.0, "damping": "paper""#,
+        r#""gravity": [0, 0, -9.81]"#,
+    ),
+    (
+        "air_drag",
+        r#""kappa": 0.0"#,
+        r#""gravity": [0, 0, -9.81], "air_drag": 0.5"#,
+    ),
+    (
+        "dashpot_air_drag",
+        r#""kappa": 2.0, "damping": "dashpot""#,
+        r#""gravity": [0, 0, -9.81], "air_drag": 0.5"#,
+    ),
+];
+
+fn damping(c: &mut Criterion) {
+    let mut g = c.benchmark_group("damping");
+    g.sample_size(10)
+        .warm_up_time(Duration::from_millis(500))
+        .measurement_time(Duration::from_secs(2));
+    for threads in [1usize, 2] {
+        let p = pool(threads);
+        for (form, material, drive) in DAMPING_FORMS {
+            let Built {
+                mut world,
+                mut stepper,
+                ..
+            } = build_json(&square_drum_damped_json(128, material, drive));
+            let springs = world.topo.springs.len() as u64;
+            // A few steps first, so the velocities the damping reads are not 0.
+            stepper.advance(&mut world, 20);
+            let (x, v) = (world.state.x.clone(), world.state.w.clone());
+            let mut dv = vec![0.0; x.len()];
+            g.throughput(Throughput::Elements(springs));
+            g.bench_function(format!("128x128/accel_{form}_{threads}t"), |b| {
+                p.install(|| {
+                    b.iter(|| {
+                        let mut rhs = ClothRhs { world: &world };
+                        rhs.acceleration(0.0, &x, &v, &mut dv);
+                    })
+                })
+            });
+            g.throughput(Throughput::Elements(4 * springs));
+            g.bench_function(format!("128x128/rk4_{form}_{threads}t"), |b| {
+                p.install(|| {
+                    b.iter(|| {
+                        let r = stepper.step(&mut world);
+                        assert!(r.stable);
+                    })
+                })
+            });
+        }
+    }
+    g.finish();
+}
+
 fn drum_step(c: &mut Criterion) {
     let mut g = c.benchmark_group("drum_step");
     g.sample_size(10)
@@ -180,5 +261,5 @@ fn drum_step(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, rk4_step, force_kernel, rk4_form, drum_step);
+criterion_group!(benches, rk4_step, force_kernel, rk4_form, damping, drum_step);
 criterion_main!(benches);

@@ -26,7 +26,15 @@
 //! forces the scalar loop; `DRAPE_KERNEL=avx512-rsqrt` replaces the square
 //! root and division by `vrsqrt14pd` and two Newton steps (a few ulp off, not
 //! the same bits; measured no faster here, so it is opt-in only).
+//!
+//! Velocity-dependent spring terms run in the same pass (`Dashpot`): the
+//! Kelvin–Voigt dashpot of a spring needs only the relative velocity of its
+//! ends along d, next to the d and l the spring force computes anyway, so a
+//! damped scene reads w beside x and pays no second sweep over the springs.
+//! A damped Model-II block takes a scalar loop of its own (`fabric_damped`),
+//! also on AVX-512 CPUs; the undamped loops keep their bits.
 
+use crate::sim::drive::VelocityField;
 use crate::sim::model::{SpringModel, Springs, spring_force};
 
 /// Vertices per block. Fixed, so the summation order does not depend on threads.
@@ -34,6 +42,42 @@ pub const BLOCK_VERTS: usize = 2048;
 /// Below this many springs the blocks run on the calling thread: a rayon
 /// dispatch costs a few microseconds, more than the whole evaluation.
 const PAR_MIN_SPRINGS: usize = 8192;
+
+/// Kelvin–Voigt dashpots along the springs (scene `damping: "dashpot"`),
+/// evaluated in the spring pass: spring s adds
+/// −η s_s ((v_i − v_j)·d / |d|²) d to end i (and the opposite to j), with
+/// d = x_i − x_j and s_s its stiffness multiplier; nothing for l = 0.
+#[derive(Debug, Clone, Copy)]
+pub struct Dashpot<'a> {
+    /// η in the units of the kernel's `k`: κ m (N s/m) when the kernel
+    /// returns forces to scale by `inv_mass`, κ (1/s) when it is given k / m.
+    pub eta: f64,
+    /// The integrated velocity w (3 n, m/s).
+    pub w: &'a [f64],
+    /// A prescribed velocity field and the time it is evaluated at: each
+    /// end's velocity is then w + v_field(x). `None` when there is none or it
+    /// is uniform (it cancels in v_i − v_j).
+    pub field: Option<(&'a VelocityField, f64)>,
+}
+
+impl Dashpot<'_> {
+    /// v_i − v_j for the ends at coordinates `a = 3 i` and `b = 3 j`.
+    #[inline(always)]
+    fn rel_velocity(&self, x: &[f64], a: usize, b: usize) -> [f64; 3] {
+        let w = self.w;
+        match self.field {
+            None => [w[a] - w[b], w[a + 1] - w[b + 1], w[a + 2] - w[b + 2]],
+            Some((field, t)) => {
+                let (fa, fb) = (field.at(&x[a..a + 3], t), field.at(&x[b..b + 3], t));
+                [
+                    (w[a] + fa[0]) - (w[b] + fb[0]),
+                    (w[a + 1] + fa[1]) - (w[b + 1] + fb[1]),
+                    (w[a + 2] + fa[2]) - (w[b + 2] + fb[2]),
+                ]
+            }
+        }
+    }
+}
 
 /// The springs of a topology sorted into vertex blocks (see the module docs).
 #[derive(Debug, Clone, Default)]
@@ -159,10 +203,13 @@ impl ForcePlan {
     ) {
         let mut none: [&mut [f64]; 4] = [&mut [], &mut [], &mut [], &mut []];
         let skip = |_: usize, _: &mut [f64], _: &mut [&mut [f64]; 4]| {};
-        self.accel_fused(model, k, springs, is_fixed, inv_mass, x, out, &mut none, &skip);
+        self.accel_fused(
+            model, k, springs, is_fixed, inv_mass, None, x, out, &mut none, &skip,
+        );
     }
 
-    /// As `accel`, and as soon as a block of `out` is final calls
+    /// As `accel`, plus the dashpot term when `dashpot` is given (its `w` and
+    /// field are read at every spring end, like `x`), and as soon as a block of `out` is final calls
     /// `post(offset, out_block, extra_blocks)`, where `extra_blocks` are the
     /// blocks at the same offset of the four `extra` arrays (each either
     /// empty or 3 n long; an empty array gives empty blocks). `out` may be
@@ -180,6 +227,7 @@ impl ForcePlan {
         springs: &Springs,
         is_fixed: &[bool],
         inv_mass: Option<&[f64]>,
+        dashpot: Option<&Dashpot>,
         x: &[f64],
         out: &mut [f64],
         extra: &mut [&mut [f64]; 4],
@@ -193,10 +241,14 @@ impl ForcePlan {
         let n3 = 3 * self.n_verts;
         assert!(x.len() == n3 && (out.len() == n3 || out.is_empty()));
         assert!(extra.iter().all(|e| e.is_empty() || e.len() == n3));
+        assert!(
+            dashpot.is_none_or(|d| d.w.len() == n3),
+            "dashpot velocity of another size"
+        );
         let simd = Simd::detect();
         let run = |b: usize, ob: &mut [f64], mut eb: [&mut [f64]; 4]| {
             if !ob.is_empty() {
-                self.block(simd, model, k, springs, is_fixed, inv_mass, x, b, ob);
+                self.block(simd, model, k, springs, is_fixed, inv_mass, dashpot, x, b, ob);
                 post(b * 3 * BLOCK_VERTS, ob, &mut eb);
                 return;
             }
@@ -215,7 +267,7 @@ impl ForcePlan {
                 };
                 buf.resize(3 * BLOCK_VERTS, 0.0);
                 let ob = &mut buf[..len];
-                self.block(simd, model, k, springs, is_fixed, inv_mass, x, b, ob);
+                self.block(simd, model, k, springs, is_fixed, inv_mass, dashpot, x, b, ob);
                 post(b * 3 * BLOCK_VERTS, ob, &mut eb);
             });
         };
@@ -234,6 +286,7 @@ impl ForcePlan {
         springs: &Springs,
         is_fixed: &[bool],
         inv_mass: Option<&[f64]>,
+        dashpot: Option<&Dashpot>,
         x: &[f64],
         b: usize,
         out: &mut [f64],
@@ -241,7 +294,15 @@ impl ForcePlan {
         let v0 = b * BLOCK_VERTS;
         let inner = self.inner_off[b]..self.inner_off[b + 1];
         let ghost = self.ghost_off[b]..self.ghost_off[b + 1];
-        if model == SpringModel::Fabric {
+        if let (SpringModel::Fabric, Some(dp)) = (model, dashpot) {
+            let (ui, ug) = (
+                self.inner.span(inner, self.uniform),
+                self.ghost.span(ghost, self.uniform),
+            );
+            out.fill(0.0);
+            fabric_damped(k, dp, ui, false, x, v0, out);
+            fabric_damped(k, dp, ug, true, x, v0, out);
+        } else if model == SpringModel::Fabric {
             let (ui, ug) = (
                 self.inner.span(inner, self.uniform),
                 self.ghost.span(ghost, self.uniform),
@@ -272,8 +333,8 @@ impl ForcePlan {
             fabric_scalar(k, ug, true, x, v0, out);
         } else {
             out.fill(0.0);
-            general(model, k, springs, &self.inner, inner, false, x, v0, out);
-            general(model, k, springs, &self.ghost, ghost, true, x, v0, out);
+            general(model, k, springs, dashpot, &self.inner, inner, false, x, v0, out);
+            general(model, k, springs, dashpot, &self.ghost, ghost, true, x, v0, out);
         }
         for (lv, o) in out.chunks_exact_mut(3).enumerate() {
             let v = v0 + lv;
@@ -440,12 +501,54 @@ fn fabric_scalar(k: f64, span: Span, ghost: bool, x: &[f64], v0: usize, out: &mu
     }
 }
 
-/// Any spring law, one spring at a time (`spring_force` of `model`).
+/// `fabric_scalar` with the dashpot in the same pass: per spring
+/// c = s (k (l0 / l − 1) − η (u·d) / l²) with u = v_i − v_j, one square
+/// root and one division (1 / l serves both terms), f_i = c d.
+fn fabric_damped(k: f64, dp: &Dashpot, span: Span, ghost: bool, x: &[f64], v0: usize, out: &mut [f64]) {
+    for s in 0..span.ends.len() {
+        let [i, j] = span.ends[s];
+        let (a, b) = (3 * i as usize, 3 * j as usize);
+        let pa: &[f64; 3] = x[a..a + 3].try_into().expect("3 coordinates");
+        let pb: &[f64; 3] = x[b..b + 3].try_into().expect("3 coordinates");
+        let d = [pa[0] - pb[0], pa[1] - pb[1], pa[2] - pb[2]];
+        let q = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+        // l = 0: no direction, force 0 (as `model::spring_force`).
+        let mut c = if q > 0.0 {
+            let inv_l = 1.0 / q.sqrt();
+            let u = dp.rel_velocity(x, a, b);
+            let ud = u[0] * d[0] + u[1] * d[1] + u[2] * d[2];
+            k * (span.rest[s] * inv_l - 1.0) - dp.eta * (ud * inv_l * inv_l)
+        } else {
+            0.0
+        };
+        if let Some(st) = span.stiff {
+            c *= st[s];
+        }
+        let f = [c * d[0], c * d[1], c * d[2]];
+        let la = a - 3 * v0;
+        let oa: &mut [f64; 3] = (&mut out[la..la + 3]).try_into().expect("3 coordinates");
+        oa[0] += f[0];
+        oa[1] += f[1];
+        oa[2] += f[2];
+        if !ghost {
+            let lb = b - 3 * v0;
+            let ob: &mut [f64; 3] = (&mut out[lb..lb + 3]).try_into().expect("3 coordinates");
+            ob[0] -= f[0];
+            ob[1] -= f[1];
+            ob[2] -= f[2];
+        }
+    }
+}
+
+/// Any spring law, one spring at a time (`spring_force` of `model`), plus
+/// the dashpot when given: −η s (u·d) / |d|² d (Model-I needs no square
+/// root for it).
 #[allow(clippy::too_many_arguments)]
 fn general(
     model: SpringModel,
     k: f64,
     springs: &Springs,
+    dashpot: Option<&Dashpot>,
     data: &SpanData,
     range: std::ops::Range<usize>,
     ghost: bool,
@@ -466,7 +569,16 @@ fn general(
         } else {
             [-d0[0], -d0[1], -d0[2]]
         };
-        let f = spring_force(model, k * data.stiff[p], d, data.rest[p], d0);
+        let mut f = spring_force(model, k * data.stiff[p], d, data.rest[p], d0);
+        if let Some(dp) = dashpot {
+            let q = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+            if q > 0.0 {
+                let u = dp.rel_velocity(x, a, b);
+                let ud = u[0] * d[0] + u[1] * d[1] + u[2] * d[2];
+                let c = dp.eta * data.stiff[p] * (ud / q);
+                f = [f[0] - c * d[0], f[1] - c * d[1], f[2] - c * d[2]];
+            }
+        }
         let la = 3 * (i as usize - v0);
         for c in 0..3 {
             out[la + c] += f[c];
@@ -854,6 +966,7 @@ mod tests {
                         args.2,
                         args.3,
                         args.4,
+                        None,
                         args.5,
                         b,
                         &mut a,
@@ -865,6 +978,7 @@ mod tests {
                         args.2,
                         args.3,
                         args.4,
+                        None,
                         args.5,
                         b,
                         &mut c,
@@ -880,21 +994,193 @@ mod tests {
         }
     }
 
+    /// Pseudo-random velocities of size about 1 m/s (3 per vertex).
+    fn velocities(n3: usize) -> Vec<f64> {
+        let mut seed = 987654321u64;
+        (0..n3)
+            .map(|_| {
+                seed = seed
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+            })
+            .collect()
+    }
+
+    /// A field that differs between the ends of every spring.
+    fn parabolic() -> VelocityField {
+        VelocityField::Parabolic {
+            v0: 3.0,
+            center: [0.5, 0.5, 0.0],
+            direction: [0.0, 0.0, 1.0],
+            center_faster: false,
+            radius: 1.0,
+            until: 1.0,
+        }
+    }
+
+    /// The dashpot term in its own serial pass over every spring, as the
+    /// right-hand side evaluated it before it joined the kernel:
+    /// out_i −= η s ((v_i − v_j)·d / l²) d, v = w + field.
+    fn dashpot_reference(springs: &Springs, dp: &Dashpot, x: &[f64], out: &mut [f64]) {
+        let vel = |i: usize| -> [f64; 3] {
+            let mut v = [dp.w[3 * i], dp.w[3 * i + 1], dp.w[3 * i + 2]];
+            if let Some((f, t)) = dp.field {
+                let fv = f.at(&x[3 * i..3 * i + 3], t);
+                for c in 0..3 {
+                    v[c] += fv[c];
+                }
+            }
+            v
+        };
+        for (s, &[i, j]) in springs.ends.iter().enumerate() {
+            let (i, j) = (i as usize, j as usize);
+            let d = crate::sim::vec3::between(x, i, j);
+            let l = crate::sim::vec3::norm(d);
+            if l <= 0.0 {
+                continue;
+            }
+            let (vi, vj) = (vel(i), vel(j));
+            let rate = ((vi[0] - vj[0]) * d[0] + (vi[1] - vj[1]) * d[1] + (vi[2] - vj[2]) * d[2]) / (l * l);
+            let c = dp.eta * rate * springs.stiffness[s];
+            for k in 0..3 {
+                out[3 * i + k] -= c * d[k];
+                out[3 * j + k] += c * d[k];
+            }
+        }
+    }
+
+    /// The dashpot in the kernel's pass equals the springs and the dashpots
+    /// summed in separate serial passes, to round-off, for every spring law,
+    /// uniform and per-spring stiffness, with and without per-vertex masses
+    /// and a non-uniform velocity field, across block seams; and it changes
+    /// the result by far more than that tolerance.
+    #[test]
+    fn dashpot_in_the_pass_matches_separate_passes() {
+        let (mut springs, x, fixed) = grid_state(70);
+        let w = velocities(x.len());
+        let im: Vec<f64> = (0..fixed.len()).map(|v| 1.0 + (v % 7) as f64 * 0.1).collect();
+        let field = parabolic();
+        for uniform in [true, false] {
+            if !uniform {
+                for (s, st) in springs.stiffness.iter_mut().enumerate() {
+                    *st = 1.0 + 0.1 * (s % 3) as f64;
+                }
+            }
+            let plan = ForcePlan::new(&springs, &fixed);
+            assert!(plan.ghosts() > 0, "the 70×70 grid spans two blocks");
+            for model in SpringModel::ALL {
+                for inv_mass in [None, Some(im.as_slice())] {
+                    for with_field in [false, true] {
+                        let dp = Dashpot {
+                            eta: 0.7,
+                            w: &w,
+                            field: with_field.then_some((&field, 0.25)),
+                        };
+                        let mut got = vec![0.0; x.len()];
+                        let mut none: [&mut [f64]; 4] = [&mut [], &mut [], &mut [], &mut []];
+                        plan.accel_fused(
+                            model,
+                            3.0,
+                            &springs,
+                            &fixed,
+                            inv_mass,
+                            Some(&dp),
+                            &x,
+                            &mut got,
+                            &mut none,
+                            &|_, _, _| {},
+                        );
+                        let mut want = vec![0.0; x.len()];
+                        accumulate_forces(model, 3.0, &springs, &x, &mut want);
+                        let undamped = want.clone();
+                        dashpot_reference(&springs, &dp, &x, &mut want);
+                        let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                        let mut dashpot_size: f64 = 0.0;
+                        for v in 0..fixed.len() {
+                            let m = if fixed[v] {
+                                0.0
+                            } else {
+                                inv_mass.map_or(1.0, |im| im[v])
+                            };
+                            for c in 0..3 {
+                                let (g, r) = (got[3 * v + c], want[3 * v + c] * m);
+                                dashpot_size =
+                                    dashpot_size.max((want[3 * v + c] - undamped[3 * v + c]).abs() * m);
+                                assert!(
+                                    (g - r).abs() <= 1e-12 * scale,
+                                    "{model:?} uniform {uniform} masses {} field {with_field} vertex {v}: {g} vs {r}",
+                                    inv_mass.is_some()
+                                );
+                            }
+                        }
+                        assert!(
+                            dashpot_size > 1e-3 * scale,
+                            "{model:?}: the dashpot acts ({dashpot_size:e})"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// Every spring law, undamped and with dashpots (with and without a
+    /// field), gives the same bits on one and two threads (5 blocks, above
+    /// the parallel threshold).
     #[test]
     fn same_bits_on_one_and_two_threads() {
         let (springs, x, fixed) = grid_state(100);
+        assert!(springs.len() >= PAR_MIN_SPRINGS);
         let plan = ForcePlan::new(&springs, &fixed);
-        let run = |threads| {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .expect("pool");
-            let mut out = vec![0.0; x.len()];
-            pool.install(|| plan.accel(SpringModel::Fabric, 2.0, &springs, &fixed, None, &x, &mut out));
-            out
-        };
-        let (a, b) = (run(1), run(2));
-        assert!(a.iter().zip(&b).all(|(p, q)| p.to_bits() == q.to_bits()));
+        let w = velocities(x.len());
+        let field = parabolic();
+        let dashpots = [
+            None,
+            Some(Dashpot {
+                eta: 0.7,
+                w: &w,
+                field: None,
+            }),
+            Some(Dashpot {
+                eta: 0.7,
+                w: &w,
+                field: Some((&field, 0.25)),
+            }),
+        ];
+        for model in SpringModel::ALL {
+            for dp in &dashpots {
+                let run = |threads| {
+                    let pool = rayon::ThreadPoolBuilder::new()
+                        .num_threads(threads)
+                        .build()
+                        .expect("pool");
+                    let mut out = vec![0.0; x.len()];
+                    let mut none: [&mut [f64]; 4] = [&mut [], &mut [], &mut [], &mut []];
+                    pool.install(|| {
+                        plan.accel_fused(
+                            model,
+                            2.0,
+                            &springs,
+                            &fixed,
+                            None,
+                            dp.as_ref(),
+                            &x,
+                            &mut out,
+                            &mut none,
+                            &|_, _, _| {},
+                        )
+                    });
+                    out
+                };
+                let (a, b) = (run(1), run(2));
+                assert!(a.iter().any(|v| *v != 0.0));
+                assert!(
+                    a.iter().zip(&b).all(|(p, q)| p.to_bits() == q.to_bits()),
+                    "{model:?}, dashpot {}",
+                    dp.is_some()
+                );
+            }
+        }
     }
 
     #[test]
