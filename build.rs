@@ -219,10 +219,14 @@ fn files_with_ext(dir: &Path, exts: &[&str]) -> Vec<PathBuf> {
     files
 }
 
-/// Writes only when the text differs, so an unchanged file keeps its mtime.
+/// Writes only when the text differs, so an unchanged file keeps its mtime;
+/// through a new file renamed over the old one, so a half-written file is
+/// never seen and a target folder copied with hard links keeps its own.
 fn write_if_changed(path: &Path, text: &str) {
     if std::fs::read_to_string(path).is_ok_and(|old| old == text) {
         return;
     }
-    std::fs::write(path, text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let tmp = path.with_extension("rs.tmp");
+    std::fs::write(&tmp, text).unwrap_or_else(|e| panic!("{}: {e}", tmp.display()));
+    std::fs::rename(&tmp, path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
 }

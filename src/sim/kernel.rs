@@ -485,19 +485,26 @@ fn fabric_scalar(k: f64, span: Span, ghost: bool, x: &[f64], v0: usize, out: &mu
         if let Some(st) = span.stiff {
             c *= st[s];
         }
-        let f = [c * d[0], c * d[1], c * d[2]];
-        let la = a - 3 * v0;
-        let oa: &mut [f64; 3] = (&mut out[la..la + 3]).try_into().expect("3 coordinates");
-        oa[0] += f[0];
-        oa[1] += f[1];
-        oa[2] += f[2];
-        if !ghost {
-            let lb = b - 3 * v0;
-            let ob: &mut [f64; 3] = (&mut out[lb..lb + 3]).try_into().expect("3 coordinates");
-            ob[0] -= f[0];
-            ob[1] -= f[1];
-            ob[2] -= f[2];
-        }
+        scatter_pair(out, a, b, v0, ghost, [c * d[0], c * d[1], c * d[2]]);
+    }
+}
+
+/// Adds the pair force `f` to vertex `a` of the block starting at vertex
+/// `v0` and, unless the spring is a ghost (its other end belongs to another
+/// block), subtracts it from `b`.
+#[inline(always)]
+fn scatter_pair(out: &mut [f64], a: usize, b: usize, v0: usize, ghost: bool, f: [f64; 3]) {
+    let la = a - 3 * v0;
+    let oa: &mut [f64; 3] = (&mut out[la..la + 3]).try_into().expect("3 coordinates");
+    oa[0] += f[0];
+    oa[1] += f[1];
+    oa[2] += f[2];
+    if !ghost {
+        let lb = b - 3 * v0;
+        let ob: &mut [f64; 3] = (&mut out[lb..lb + 3]).try_into().expect("3 coordinates");
+        ob[0] -= f[0];
+        ob[1] -= f[1];
+        ob[2] -= f[2];
     }
 }
 
@@ -524,19 +531,7 @@ fn fabric_damped(k: f64, dp: &Dashpot, span: Span, ghost: bool, x: &[f64], v0: u
         if let Some(st) = span.stiff {
             c *= st[s];
         }
-        let f = [c * d[0], c * d[1], c * d[2]];
-        let la = a - 3 * v0;
-        let oa: &mut [f64; 3] = (&mut out[la..la + 3]).try_into().expect("3 coordinates");
-        oa[0] += f[0];
-        oa[1] += f[1];
-        oa[2] += f[2];
-        if !ghost {
-            let lb = b - 3 * v0;
-            let ob: &mut [f64; 3] = (&mut out[lb..lb + 3]).try_into().expect("3 coordinates");
-            ob[0] -= f[0];
-            ob[1] -= f[1];
-            ob[2] -= f[2];
-        }
+        scatter_pair(out, a, b, v0, ghost, [c * d[0], c * d[1], c * d[2]]);
     }
 }
 

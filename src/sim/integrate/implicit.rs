@@ -25,6 +25,26 @@ struct Solve {
     residual: f64,
 }
 
+impl Solve {
+    /// The answer without iterating: a non-finite right-hand side is a
+    /// breakdown, a zero one is solved by Δv = 0.
+    fn before_iterating(b_norm: f64, products: u32) -> Option<Solve> {
+        let (stop, residual) = if !b_norm.is_finite() {
+            (LinearStop::Breakdown, f64::NAN)
+        } else if b_norm == 0.0 {
+            (LinearStop::Converged, 0.0)
+        } else {
+            return None;
+        };
+        Some(Solve {
+            iters: 0,
+            products,
+            stop,
+            residual,
+        })
+    }
+}
+
 fn dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(p, q)| p * q).sum()
 }
@@ -114,21 +134,8 @@ impl Integrator {
         }
         dvel.fill(0.0);
         let b_norm = inv_mass_norm(r, mass);
-        if !b_norm.is_finite() {
-            return Solve {
-                iters: 0,
-                products,
-                stop: LinearStop::Breakdown,
-                residual: f64::NAN,
-            };
-        }
-        if b_norm == 0.0 {
-            return Solve {
-                iters: 0,
-                products,
-                stop: LinearStop::Converged,
-                residual: 0.0,
-            };
+        if let Some(done) = Solve::before_iterating(b_norm, products) {
+            return done;
         }
         op.precondition(scratch, r, z);
         p.copy_from_slice(z);
@@ -216,21 +223,8 @@ impl Integrator {
         dvel.fill(0.0);
         p.copy_from_slice(r);
         let b_norm = norm(r);
-        if !b_norm.is_finite() {
-            return Solve {
-                iters: 0,
-                products,
-                stop: LinearStop::Breakdown,
-                residual: f64::NAN,
-            };
-        }
-        if b_norm == 0.0 {
-            return Solve {
-                iters: 0,
-                products,
-                stop: LinearStop::Converged,
-                residual: 0.0,
-            };
+        if let Some(done) = Solve::before_iterating(b_norm, products) {
+            return done;
         }
         let mut rr = dot(r, r);
         let (mut iters, mut residual) = (0, 1.0);
