@@ -319,27 +319,52 @@ fn segment_meets_triangle_2d(p: [f64; 2], q: [f64; 2], t: [[f64; 2]; 3]) -> bool
     })
 }
 
-/// Closed segment pq against closed triangle abc in 3-D, from orientation
-/// predicates only (no distances, no tolerances).
+/// Closed segment pq against closed triangle abc in 3-D. Floating-point
+/// orientations of nearly coplanar points have round-off signs (a flat
+/// sheet's disjoint triangles then "cross" by a few ulps), so the test works
+/// with distances: an endpoint within 1e-9 of the triangle's size from its
+/// plane is in the plane, a segment in the plane is decided in 2-D (where the
+/// orientations are well conditioned), and a segment crossing the plane by
+/// where it crosses.
 fn segment_meets_triangle(p: [f64; 3], q: [f64; 3], t: [[f64; 3]; 3]) -> bool {
-    let (op, oq) = (orient(t[0], t[1], t[2], p), orient(t[0], t[1], t[2], q));
-    if (op > 0.0 && oq > 0.0) || (op < 0.0 && oq < 0.0) {
+    let n = cross(sub(t[1], t[0]), sub(t[2], t[0]));
+    let nl = norm(n);
+    let size = [t[1], t[2]]
+        .iter()
+        .map(|&v| norm(sub(v, t[0])))
+        .fold(0.0, f64::max);
+    if nl <= 1e-18 * size * size {
+        return false; // a degenerate triangle has no inside
+    }
+    let tol = 1e-9 * size;
+    let dist = |v: [f64; 3]| {
+        let d = dot(n, sub(v, t[0])) / nl;
+        if d.abs() <= tol { 0.0 } else { d }
+    };
+    let (dp, dq) = (dist(p), dist(q));
+    if (dp > 0.0 && dq > 0.0) || (dp < 0.0 && dq < 0.0) {
         return false;
     }
-    if op == 0.0 && oq == 0.0 {
-        // Coplanar: drop the dominant axis of the normal.
-        let n = cross(sub(t[1], t[0]), sub(t[2], t[0]));
-        let k = (0..3).max_by(|&i, &j| n[i].abs().total_cmp(&n[j].abs())).unwrap();
-        let (i, j) = ((k + 1) % 3, (k + 2) % 3);
-        let pr = |v: [f64; 3]| [v[i], v[j]];
-        return segment_meets_triangle_2d(pr(p), pr(q), [pr(t[0]), pr(t[1]), pr(t[2])]);
+    // Drop the dominant axis of the normal.
+    let k = (0..3).max_by(|&i, &j| n[i].abs().total_cmp(&n[j].abs())).unwrap();
+    let (i, j) = ((k + 1) % 3, (k + 2) % 3);
+    let pr = |v: [f64; 3]| [v[i], v[j]];
+    let tri = [pr(t[0]), pr(t[1]), pr(t[2])];
+    if dp == 0.0 && dq == 0.0 {
+        return segment_meets_triangle_2d(pr(p), pr(q), tri);
     }
-    let s = [
-        orient(p, q, t[0], t[1]),
-        orient(p, q, t[1], t[2]),
-        orient(p, q, t[2], t[0]),
+    let s = dp / (dp - dq);
+    let c = [
+        p[0] + s * (q[0] - p[0]),
+        p[1] + s * (q[1] - p[1]),
+        p[2] + s * (q[2] - p[2]),
     ];
-    s.iter().all(|&v| v >= 0.0) || s.iter().all(|&v| v <= 0.0)
+    let o = [
+        orient2(tri[0], tri[1], pr(c)),
+        orient2(tri[1], tri[2], pr(c)),
+        orient2(tri[2], tri[0], pr(c)),
+    ];
+    o.iter().all(|&v| v >= 0.0) || o.iter().all(|&v| v <= 0.0)
 }
 
 /// Two closed triangles intersect iff an edge of one meets the other.
