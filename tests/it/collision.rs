@@ -290,10 +290,6 @@ fn obstacle_distances_match_brute_force_surface_sampling() {
 // ------------------------------------------------------------------ self-collision
 
 /// Orientation of d against the plane abc (sign of the signed volume).
-fn orient(a: [f64; 3], b: [f64; 3], c: [f64; 3], d: [f64; 3]) -> f64 {
-    dot(cross(sub(b, a), sub(c, a)), sub(d, a))
-}
-
 fn orient2(a: [f64; 2], b: [f64; 2], c: [f64; 2]) -> f64 {
     (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
 }
