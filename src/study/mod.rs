@@ -1,7 +1,9 @@
 //! Numerical studies built on runs: drum spectra, stability stress tests,
-//! work–precision, measurements (Young's modulus), parameter sweeps, and the
-//! real-time report of the shipped scenes.
+//! work–precision, measurements (Young's modulus), parameter sweeps, the
+//! real-time report of the shipped scenes, and the drag of a held disk or
+//! sphere (the fluid coupling's validation).
 
+pub mod drag;
 pub mod live;
 pub mod measure;
 pub mod spectrum;

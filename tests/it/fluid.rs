@@ -1,190 +1,18 @@
 //! Fluid solver, immersed-boundary coupling and parachute geometry (issue 7).
 
 use drape::fluid::canopy::{CircularCanopy, CrossCanopy, Parachute};
-use drape::fluid::ib::{IbCoupler, IbParams, Surface, lumped_areas};
+use drape::fluid::ib::{IbCoupler, IbParams};
 use drape::fluid::{
     Advection, Boundary, DeltaKernel, FACE_NAMES, Fluid, FluidParams, PressureSolver, ViscosityScheme, X_LO,
     Y_HI, Y_LO, Z_HI, Z_LO,
 };
 use drape::sim::mesh::{self, Adjacency, Mesh};
+use drape::study::drag::{
+    self, DragCase, Markers, clift_disk_cd, clift_sphere_cd, disk_surface, literature_disk,
+    literature_sphere, tunnel,
+};
 
-/// Deterministic pseudo-random numbers in [0, 1) (a 64-bit LCG).
-struct Lcg(u64);
-impl Lcg {
-    fn next(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        (self.0 >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
-
-/// A flat disk of `radius` centred at `centre`, normal along +x (its own +z).
-fn disk_surface(radius: f64, rings: usize, centre: [f64; 3]) -> (Mesh, Vec<f64>) {
-    let m = mesh::disk(radius, rings).unwrap();
-    let mut p = m.positions.clone();
-    for v in p.chunks_exact_mut(3) {
-        let (x, y, z) = (v[0], v[1], v[2]);
-        // (x, y, z) → (z, x, y): the disk's normal +z becomes +x.
-        v[0] = centre[0] + z;
-        v[1] = centre[1] + x;
-        v[2] = centre[2] + y;
-    }
-    (m, p)
-}
-
-/// An icosphere of `radius` centred at `centre`: the icosahedron's faces
-/// split in four until an edge of the first face is at most `edge` long
-/// (after projection the edges differ by ≈ 15 %), vertices projected onto
-/// the sphere.
-fn sphere_surface(radius: f64, edge: f64, centre: [f64; 3]) -> (Mesh, Vec<f64>) {
-    let g = (1.0 + 5f64.sqrt()) / 2.0;
-    let mut pts: Vec<[f64; 3]> = [
-        [-1.0, g, 0.0],
-        [1.0, g, 0.0],
-        [-1.0, -g, 0.0],
-        [1.0, -g, 0.0],
-        [0.0, -1.0, g],
-        [0.0, 1.0, g],
-        [0.0, -1.0, -g],
-        [0.0, 1.0, -g],
-        [g, 0.0, -1.0],
-        [g, 0.0, 1.0],
-        [-g, 0.0, -1.0],
-        [-g, 0.0, 1.0],
-    ]
-    .iter()
-    .map(|p| {
-        let n = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
-        [p[0] / n, p[1] / n, p[2] / n]
-    })
-    .collect();
-    let mut tris: Vec<[u32; 3]> = vec![
-        [0, 11, 5],
-        [0, 5, 1],
-        [0, 1, 7],
-        [0, 7, 10],
-        [0, 10, 11],
-        [1, 5, 9],
-        [5, 11, 4],
-        [11, 10, 2],
-        [10, 7, 6],
-        [7, 1, 8],
-        [3, 9, 4],
-        [3, 4, 2],
-        [3, 2, 6],
-        [3, 6, 8],
-        [3, 8, 9],
-        [4, 9, 5],
-        [2, 4, 11],
-        [6, 2, 10],
-        [8, 6, 7],
-        [9, 8, 1],
-    ];
-    let unit_edge = |a: &[f64; 3], b: &[f64; 3]| {
-        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
-    };
-    while radius * unit_edge(&pts[tris[0][0] as usize], &pts[tris[0][1] as usize]) > edge {
-        let mut mid = std::collections::HashMap::new();
-        let mut split = |a: u32, b: u32, pts: &mut Vec<[f64; 3]>| -> u32 {
-            *mid.entry((a.min(b), a.max(b))).or_insert_with(|| {
-                let (p, q) = (pts[a as usize], pts[b as usize]);
-                let m = [p[0] + q[0], p[1] + q[1], p[2] + q[2]];
-                let n = (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt();
-                pts.push([m[0] / n, m[1] / n, m[2] / n]);
-                (pts.len() - 1) as u32
-            })
-        };
-        let mut next = Vec::with_capacity(4 * tris.len());
-        for &[a, b, c] in &tris {
-            let (ab, bc, ca) = (
-                split(a, b, &mut pts),
-                split(b, c, &mut pts),
-                split(c, a, &mut pts),
-            );
-            next.extend([[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]);
-        }
-        tris = next;
-    }
-    let positions: Vec<f64> = pts
-        .iter()
-        .flat_map(|p| (0..3).map(move |c| centre[c] + radius * p[c]))
-        .collect();
-    let mesh = Mesh {
-        positions: positions.clone(),
-        triangles: tris,
-        curves: Vec::new(),
-    };
-    (mesh, positions)
-}
-
-struct Coupled {
-    pos: Vec<f64>,
-    vel: Vec<f64>,
-    inv_mass: Vec<f64>,
-    normals: Vec<[f64; 3]>,
-    areas: Vec<f64>,
-    verts: Vec<u32>,
-    impulse: Vec<f64>,
-    jump: Vec<f64>,
-}
-
-impl Coupled {
-    fn new(mesh: Mesh, pos: Vec<f64>, inv_mass: f64) -> Self {
-        let n = mesh.n_verts();
-        let normals = mesh.vertex_normals(&pos);
-        let mut areas = vec![0.0; n];
-        lumped_areas(&mesh, &pos, &mut areas);
-        Self {
-            pos,
-            vel: vec![0.0; 3 * n],
-            inv_mass: vec![inv_mass; n],
-            normals,
-            areas,
-            verts: (0..n as u32).collect(),
-            impulse: vec![0.0; 3 * n],
-            jump: vec![0.0; n],
-        }
-    }
-
-    fn exchange(
-        &mut self,
-        ib: &mut IbCoupler,
-        fluid: &mut Fluid,
-        dt: f64,
-    ) -> drape::fluid::ib::ExchangeReport {
-        let surf = Surface {
-            positions: &self.pos,
-            velocities: &mut self.vel,
-            inv_mass: &self.inv_mass,
-            normals: &self.normals,
-            areas: &self.areas,
-            verts: &self.verts,
-        };
-        ib.exchange(fluid, dt, surf, &mut self.impulse, &mut self.jump)
-            .unwrap()
-    }
-}
-
-fn tunnel(cells: [usize; 3], h: f64, u: f64, nu: f64, sides: Boundary) -> FluidParams {
-    FluidParams {
-        cells,
-        cell_size: h,
-        origin: [0.0; 3],
-        kinematic_viscosity: nu,
-        faces: [
-            Boundary::Inflow([u, 0.0, 0.0]),
-            Boundary::Outflow,
-            sides,
-            sides,
-            sides,
-            sides,
-        ],
-        initial_velocity: [u, 0.0, 0.0],
-        ..FluidParams::default()
-    }
-}
+use crate::common::Rng;
 
 // ---------------------------------------------------------------- projection
 
@@ -208,13 +36,13 @@ fn projected_velocity_is_divergence_free_at_every_step() {
         // A swirling, strongly divergent start so the first projection has work.
         fluid.set_velocity(|c, x| (3.0 * x[0] + c as f64).sin() * (5.0 * x[1]).cos() + (4.0 * x[2]).sin());
         // An immersed plate pushes divergence into every step.
-        let (m, p) = disk_surface(0.25, 4, [0.6, 0.5, 0.4]);
-        let mut body = Coupled::new(m, p, 0.0);
+        let (m, p) = disk_surface(0.25, 4, [0.6, 0.5, 0.4]).unwrap();
+        let mut body = Markers::new(&m, p, 0.0);
         let mut ib = IbCoupler::new(IbParams::default()).unwrap();
         for step in 0..8 {
             let dt = fluid.stable_dt().min(0.05);
             fluid.advance_momentum(dt).unwrap();
-            body.exchange(&mut ib, &mut fluid, dt);
+            body.exchange(&mut ib, &mut fluid, dt).unwrap();
             let r = fluid.project(dt).unwrap();
             assert!(r.pressure_converged, "{name} step {step}: {r:?}");
             assert!(!r.non_finite, "{name} step {step}");
@@ -245,7 +73,7 @@ fn projected_velocity_is_divergence_free_at_every_step() {
 #[test]
 fn fft_and_pcg_project_alike_on_every_face_combination() {
     let kinds = 4usize;
-    let mut rng = Lcg(7);
+    let mut rng = Rng(7);
     let mut checked = 0;
     for cells in [[6, 5, 4], [1, 3, 2]] {
         for code in 0..kinds.pow(6) {
@@ -271,7 +99,7 @@ fn fft_and_pcg_project_alike_on_every_face_combination() {
             if params.validate().is_err() {
                 continue;
             }
-            let field: Vec<[f64; 3]> = (0..64).map(|_| [rng.next(), rng.next(), rng.next()]).collect();
+            let field: Vec<[f64; 3]> = (0..64).map(|_| [rng.unit(), rng.unit(), rng.unit()]).collect();
             let start = |c: usize, x: [f64; 3]| {
                 let i = ((x[0] * 37.0 + x[1] * 53.0 + x[2] * 71.0) * 10.0) as usize % field.len();
                 field[i][c] - 0.5
@@ -406,7 +234,7 @@ fn momentum_exchange_is_equal_and_opposite() {
     params.faces[Y_LO] = Boundary::Slip;
     let mut fluid = Fluid::new(params).unwrap();
     fluid.set_velocity(|c, x| 1.0 + (2.0 * x[1] + c as f64).sin() * (3.0 * x[2]).cos());
-    let mut rng = Lcg(7);
+    let mut rng = Rng(7);
     // A tilted, randomly moving sheet; one corner reaches out of the box and
     // past a wall, where stencils are truncated and renormalised.
     let sheet = mesh::grid(0.9, 0.8, 9, 8, mesh::Plane::Xy).unwrap();
@@ -418,7 +246,7 @@ fn momentum_exchange_is_equal_and_opposite() {
         v[2] = 0.6 + 0.8 * y + 0.05 * x;
     }
     // Root-mean-square relative velocity along the surface, fluid minus point.
-    let tangential_slip = |fluid: &Fluid, body: &Coupled| -> f64 {
+    let tangential_slip = |fluid: &Fluid, body: &Markers| -> f64 {
         let mut sum = 0.0f64;
         for v in 0..body.normals.len() {
             let p = [body.pos[3 * v], body.pos[3 * v + 1], body.pos[3 * v + 2]];
@@ -431,13 +259,13 @@ fn momentum_exchange_is_equal_and_opposite() {
         (sum / body.normals.len() as f64).sqrt()
     };
     for (permeability, no_slip) in [(0.0, false), (0.05, false), (0.0, true), (0.05, true)] {
-        let mut body = Coupled::new(sheet.clone(), pos.clone(), 0.0);
+        let mut body = Markers::new(&sheet, pos.clone(), 0.0);
         for (i, im) in body.inv_mass.iter_mut().enumerate() {
             // Rigid points, light points and heavy ones.
-            *im = if i % 5 == 0 { 0.0 } else { 10.0 * rng.next() };
+            *im = if i % 5 == 0 { 0.0 } else { 10.0 * rng.unit() };
         }
         for v in &mut body.vel {
-            *v = 2.0 * rng.next() - 1.0;
+            *v = 2.0 * rng.unit() - 1.0;
         }
         let vel_before = body.vel.clone();
         let mut ib = IbCoupler::new(IbParams {
@@ -449,7 +277,7 @@ fn momentum_exchange_is_equal_and_opposite() {
         .unwrap();
         let before = fluid.momentum();
         let slide_before = tangential_slip(&fluid, &body);
-        let rep = body.exchange(&mut ib, &mut fluid, 0.02);
+        let rep = body.exchange(&mut ib, &mut fluid, 0.02).unwrap();
         let after = fluid.momentum();
         let slide_after = tangential_slip(&fluid, &body);
         assert!(rep.points_coupled > 50);
@@ -498,10 +326,10 @@ fn momentum_exchange_is_equal_and_opposite() {
 fn spread_and_interpolate_are_adjoint_and_conservative() {
     let fluid_params = tunnel([10, 9, 8], 0.1, 0.0, 1e-3, Boundary::Wall);
     let mut fluid = Fluid::new(fluid_params).unwrap();
-    let mut rng = Lcg(3);
+    let mut rng = Rng(3);
     for _ in 0..20 {
-        let x = [rng.next(), 0.9 * rng.next(), 0.8 * rng.next()];
-        let j = [rng.next() - 0.5, rng.next() - 0.5, rng.next() - 0.5];
+        let x = [rng.unit(), 0.9 * rng.unit(), 0.8 * rng.unit()];
+        let j = [rng.unit() - 0.5, rng.unit() - 0.5, rng.unit() - 0.5];
         let before = fluid.momentum();
         let given = fluid.spread_impulse(x, j);
         let after = fluid.momentum();
@@ -514,203 +342,12 @@ fn spread_and_interpolate_are_adjoint_and_conservative() {
     let mut uniform = Fluid::new(tunnel([10, 9, 8], 0.1, 0.7, 1e-3, Boundary::Slip)).unwrap();
     uniform.set_velocity(|c, _| [0.7, -0.2, 0.3][c]);
     for _ in 0..20 {
-        let x = [rng.next(), 0.9 * rng.next(), 0.8 * rng.next()];
+        let x = [rng.unit(), 0.9 * rng.unit(), 0.8 * rng.unit()];
         let u = uniform.interpolate_velocity(x);
         for (c, want) in [0.7, -0.2, 0.3].into_iter().enumerate() {
             // Fixed slip-wall nodes (0) are left out, so only interior nodes count.
             assert!((u[c] - want).abs() < 1e-12, "at {x:?}: {u:?}");
         }
-    }
-}
-
-/// A rigidly held flat disk of diameter D = 1 facing a uniform stream U = 1
-/// along +x in a slip-walled tunnel.
-#[derive(Debug, Clone, Copy)]
-struct DiskCase {
-    /// Cells per diameter (D / h).
-    cells_per_d: usize,
-    /// Reynolds number U D / ν.
-    re: f64,
-    advection: Advection,
-    kernel: DeltaKernel,
-    /// Markers sit on a disk of radius R − retract·h.
-    retract: f64,
-    /// Tunnel section side and length, in D; the disk sits `upstream` D from the inlet.
-    side: f64,
-    length: f64,
-    upstream: f64,
-    /// Averaging window, in D/U.
-    t0: f64,
-    t1: f64,
-    cfl: f64,
-    sweeps: usize,
-    /// Exchange the tangential impulse too (no-slip disk).
-    no_slip: bool,
-    /// Exchange–projection rounds per step.
-    rounds: usize,
-    /// Radial spacing of the marker rings, in h.
-    spacing: f64,
-    /// Print C_d averaged over each unit of D/U.
-    verbose: bool,
-    /// A sphere of diameter D instead of the disk (markers on a sphere of
-    /// radius R − retract·h, about `spacing`·h apart).
-    sphere: bool,
-}
-
-impl Default for DiskCase {
-    fn default() -> Self {
-        Self {
-            cells_per_d: 8,
-            re: 100.0,
-            advection: Advection::MacCormack,
-            kernel: DeltaKernel::Peskin4,
-            retract: 0.0,
-            side: 3.0,
-            length: 4.5,
-            upstream: 1.5,
-            t0: 6.0,
-            t1: 12.0,
-            cfl: 0.8,
-            sweeps: 4,
-            no_slip: false,
-            rounds: 1,
-            spacing: 2.0 / 3.0,
-            verbose: false,
-            sphere: false,
-        }
-    }
-}
-
-#[derive(Debug, Clone, Copy)]
-struct DiskResult {
-    /// From the impulse the disk exchanged: 2 F / (ρ U² π R²).
-    cd: f64,
-    /// From a control volume between the planes 1 D upstream of and 2 D
-    /// downstream of the disk: momentum flux and pressure in minus out,
-    /// minus the CV's momentum growth over the window.
-    cd_cv: f64,
-    /// Geometric blockage π R² / tunnel section.
-    blockage: f64,
-    /// Largest normal slip left at the markers in the last step, m/s.
-    slip: f64,
-    steps: usize,
-}
-
-/// Runs a [`DiskCase`]; forces are averaged over t ∈ [t0, t1] D/U.
-fn disk_drag(case: DiskCase) -> DiskResult {
-    let d = 1.0;
-    let h = d / case.cells_per_d as f64;
-    let u = 1.0;
-    let n_side = (case.side * case.cells_per_d as f64).round() as usize;
-    let n_len = (case.length * case.cells_per_d as f64).round() as usize;
-    let cells = [n_len, n_side, n_side];
-    let params = FluidParams {
-        cfl: case.cfl,
-        advection: case.advection,
-        ..tunnel(cells, h, u, u * d / case.re, Boundary::Slip)
-    };
-    let mut fluid = Fluid::new(params).unwrap();
-    let half = 0.5 * n_side as f64 * h;
-    let centre = [case.upstream * d, half, half];
-    let r_markers = d / 2.0 - case.retract * h;
-    let (m, p) = if case.sphere {
-        sphere_surface(r_markers, case.spacing * h, centre)
-    } else {
-        disk_surface(
-            r_markers,
-            (r_markers / (case.spacing * h)).ceil() as usize,
-            centre,
-        )
-    };
-    let mut body = Coupled::new(m, p, 0.0);
-    let mut ib = IbCoupler::new(IbParams {
-        kernel: case.kernel,
-        sweeps: case.sweeps,
-        no_slip: case.no_slip,
-        ..IbParams::default()
-    })
-    .unwrap();
-    let area = std::f64::consts::PI * d * d / 4.0;
-    let rho = fluid.params().density;
-    // Control-volume planes: x-face indices 1 D upstream, 2 D downstream
-    // (clipped to the box).
-    let i_in = (((case.upstream - 1.0) / h).round() as usize).max(1);
-    let i_out = (((case.upstream + 2.0) / h).round() as usize).min(n_len - 1);
-    let cv = |f: &Fluid| -> (f64, f64) {
-        // (∫ (p + ρ u²) dA at i_in − same at i_out, x-momentum between).
-        let du = f.component_dims(0);
-        let vel = f.velocity(0);
-        let pres = f.pressure();
-        let plane = |i: usize| -> f64 {
-            let mut s = 0.0;
-            for k in 0..du[2] {
-                for j in 0..du[1] {
-                    let uu = vel[i + du[0] * (j + du[1] * k)];
-                    let cell = |ii: usize| pres[ii + cells[0] * (j + cells[1] * k)];
-                    let pf = 0.5 * (cell(i - 1) + cell(i));
-                    s += (pf + rho * uu * uu) * h * h;
-                }
-            }
-            s
-        };
-        let mut mom = 0.0;
-        for k in 0..du[2] {
-            for j in 0..du[1] {
-                for i in i_in..=i_out {
-                    let w = if i == i_in || i == i_out { 0.5 } else { 1.0 };
-                    mom += w * vel[i + du[0] * (j + du[1] * k)];
-                }
-            }
-        }
-        (plane(i_in) - plane(i_out), rho * h.powi(3) * mom)
-    };
-    let (mut t, mut impulse, mut window, mut flux, mut mom0, mut steps, mut slip) =
-        (0.0, 0.0, 0.0, 0.0, None, 0, 0.0);
-    let mut mom1 = 0.0;
-    let q = 0.5 * rho * u * u * area;
-    let (mut unit_j, mut unit_t, mut unit) = (0.0, 0.0, 1.0);
-    while t < case.t1 * d / u {
-        let dt = fluid.stable_dt();
-        fluid.advance_momentum(dt).unwrap();
-        let mut rep = body.exchange(&mut ib, &mut fluid, dt);
-        let r = fluid.project(dt).unwrap();
-        assert!(r.pressure_converged && !r.non_finite, "{r:?}");
-        for _ in 1..case.rounds {
-            let more = body.exchange(&mut ib, &mut fluid, dt);
-            for c in 0..3 {
-                rep.impulse_on_points[c] += more.impulse_on_points[c];
-            }
-            rep.max_slip_after = more.max_slip_after;
-            let r = fluid.project_again(dt).unwrap();
-            assert!(r.pressure_converged && !r.non_finite, "{r:?}");
-        }
-        t += dt;
-        steps += 1;
-        slip = rep.max_slip_after;
-        unit_j += rep.impulse_on_points[0];
-        unit_t += dt;
-        if case.verbose && t >= unit * d / u {
-            eprintln!("  t = {unit:.0} D/U: C_d {:.3}", unit_j / unit_t / q);
-            (unit_j, unit_t, unit) = (0.0, 0.0, unit + 1.0);
-        }
-        if t > case.t0 * d / u {
-            let (fl, mo) = cv(&fluid);
-            if mom0.is_none() {
-                mom0 = Some(mo);
-            } else {
-                impulse += rep.impulse_on_points[0];
-                flux += fl * dt;
-                window += dt;
-            }
-            mom1 = mo;
-        }
-    }
-    DiskResult {
-        cd: impulse / window / q,
-        cd_cv: (flux - (mom1 - mom0.unwrap_or(mom1))) / window / q,
-        blockage: area / (n_side as f64 * h).powi(2),
-        slip,
-        steps,
     }
 }
 
@@ -723,12 +360,13 @@ fn disk_drag(case: DiskCase) -> DiskResult {
 /// Measured: C_d 1.970 vs 2.037 (3.4 %) in the study at t ∈ [6, 12].
 #[test]
 fn fixed_disk_drag_matches_the_control_volume_momentum_deficit() {
-    let r = disk_drag(DiskCase {
+    let r = drag::run(&DragCase {
         retract: 1.0,
         t0: 4.0,
         t1: 8.0,
-        ..DiskCase::default()
-    });
+        ..DragCase::default()
+    })
+    .unwrap();
     eprintln!("C_d {:.3}, control volume {:.3}", r.cd, r.cd_cv);
     assert!(r.cd > 0.5 && r.cd.is_finite(), "C_d = {}", r.cd);
     assert!(
@@ -739,64 +377,9 @@ fn fixed_disk_drag_matches_the_control_volume_momentum_deficit() {
     );
 }
 
-/// The rigid disk as the literature's: no-slip (`IbParams::no_slip`),
-/// markers about h apart on a disk of radius R − 1.2 h (the 4-point delta
-/// spreads the rim's force outward; 1.2 h is fitted, see below), 32 sweeps
-/// (64 change the drag by 0.7 %), D = 8 h, tunnel 6.5 D × 5 D × 5 D with
-/// the disk 2.5 D from the inlet (3.1 % blockage), t ∈ [6, 12] D/U.
-///
-/// The retraction is the one free parameter. With any fixed retraction the
-/// drag is the same at D = 8 h and 12 h (R − h: 1.451 and 1.453 at
-/// Re = 100; R − 1.2 h: 1.350 and 1.343), but relative to the correlation
-/// it rises by about 10 % from Re = 20 to Re = 100, for the disk and for a
-/// sphere alike (docs/fluid.md, "Disk and sphere drag"). R − h matched
-/// Re = 20 (+2.6 %) and left Re = 100 at +13 %; R − 1.2 h splits that
-/// trend between the two ends. Re = 50, not used in the fit, is then
-/// within 1 % (1.670 against 1.655).
-fn literature_disk(re: f64) -> DiskCase {
-    DiskCase {
-        re,
-        retract: 1.2,
-        side: 5.0,
-        length: 6.5,
-        upstream: 2.5,
-        no_slip: true,
-        sweeps: 32,
-        spacing: 1.0,
-        ..DiskCase::default()
-    }
-}
-
-/// The literature disk's tunnel and exchange around a sphere of diameter
-/// D, markers ≈ h apart on a sphere of radius R − 0.75 h (a closed surface
-/// needs less retraction than a rim; fitted in the same way as the disk's).
-fn literature_sphere(re: f64) -> DiskCase {
-    DiskCase {
-        sphere: true,
-        retract: 0.75,
-        ..literature_disk(re)
-    }
-}
-
-/// Clift, Grace & Weber (1978), "Bubbles, Drops and Particles", disk
-/// broadside-on, 1.5 < Re < 133: C_d = 64/(π Re) (1 + 0.138 Re^0.792).
-fn clift_disk_cd(re: f64) -> f64 {
-    64.0 / (std::f64::consts::PI * re) * (1.0 + 0.138 * re.powf(0.792))
-}
-
-/// Clift, Grace & Weber (1978), sphere: C_d = 24/Re (1 + 0.1935 Re^0.6305)
-/// for 20 < Re ≤ 260, 24/Re (1 + 0.1315 Re^(0.82 − 0.05 log₁₀ Re)) below.
-fn clift_sphere_cd(re: f64) -> f64 {
-    if re > 20.0 {
-        24.0 / re * (1.0 + 0.1935 * re.powf(0.6305))
-    } else {
-        24.0 / re * (1.0 + 0.1315 * re.powf(0.82 - 0.05 * re.log10()))
-    }
-}
-
 /// Runs `case` and checks its drag coefficient is within 10 % of `want`.
-fn assert_drag_near(what: &str, case: DiskCase, want: f64) {
-    let r = disk_drag(case);
+fn assert_drag_near(what: &str, case: DragCase, want: f64) {
+    let r = drag::run(&case).unwrap();
     eprintln!(
         "{what}: C_d {:.3} (control volume {:.3}), Clift {want:.3}, slip {:.1e}",
         r.cd, r.cd_cv, r.slip
@@ -838,62 +421,6 @@ fn fixed_sphere_drag_at_re_100_is_in_the_literature_range() {
         "sphere, Re = 100",
         literature_sphere(100.0),
         clift_sphere_cd(100.0),
-    );
-}
-
-/// Parameter study, driven by `DRAPE_DISK` (e.g. `"d=8 re=100 adv=sl
-/// kernel=roma3 retract=0.5 side=3 length=4.5 t0=6 t1=12 cfl=0.8 sweeps=4
-/// noslip=1 rounds=1 spacing=1 sphere=1"`; `sphere=1` holds a sphere instead):
-/// `cargo test --release --test fluid disk_drag_study -- --ignored --nocapture`.
-#[test]
-#[ignore = "parameter study, prints only"]
-fn disk_drag_study() {
-    let spec = std::env::var("DRAPE_DISK").unwrap_or_default();
-    let mut case = DiskCase::default();
-    for kv in spec.split_whitespace() {
-        let (k, v) = kv.split_once('=').expect("key=value");
-        let f = || v.parse::<f64>().expect("number");
-        match k {
-            "d" => case.cells_per_d = f() as usize,
-            "re" => case.re = f(),
-            "adv" => {
-                case.advection = match v {
-                    "sl" => Advection::SemiLagrangian,
-                    _ => Advection::MacCormack,
-                }
-            }
-            "kernel" => {
-                case.kernel = match v {
-                    "roma3" => DeltaKernel::Roma3,
-                    _ => DeltaKernel::Peskin4,
-                }
-            }
-            "retract" => case.retract = f(),
-            "side" => case.side = f(),
-            "length" => case.length = f(),
-            "upstream" => case.upstream = f(),
-            "t0" => case.t0 = f(),
-            "t1" => case.t1 = f(),
-            "cfl" => case.cfl = f(),
-            "sweeps" => case.sweeps = f() as usize,
-            "verbose" => case.verbose = v == "1",
-            "noslip" => case.no_slip = v == "1",
-            "rounds" => case.rounds = f() as usize,
-            "spacing" => case.spacing = f(),
-            "sphere" => case.sphere = v == "1",
-            o => panic!("unknown key {o}"),
-        }
-    }
-    let start = std::time::Instant::now();
-    let r = disk_drag(case);
-    eprintln!(
-        "STUDY {spec} | C_d {:.3} C_d(cv) {:.3} blockage {:.3} slip {:.2e} steps {} | {:.1} s",
-        r.cd,
-        r.cd_cv,
-        r.blockage,
-        r.slip,
-        r.steps,
-        start.elapsed().as_secs_f64()
     );
 }
 
@@ -972,13 +499,13 @@ fn maccormack_steps_do_not_depend_on_the_thread_count() {
             .unwrap();
         pool.install(|| {
             let mut fluid = Fluid::new(tunnel([16, 8, 8], 0.1, 1.0, 1e-3, Boundary::Slip)).unwrap();
-            let (m, p) = disk_surface(0.2, 3, [0.5, 0.4, 0.4]);
-            let mut body = Coupled::new(m, p, 0.0);
+            let (m, p) = disk_surface(0.2, 3, [0.5, 0.4, 0.4]).unwrap();
+            let mut body = Markers::new(&m, p, 0.0);
             let mut ib = IbCoupler::new(IbParams::default()).unwrap();
             for _ in 0..4 {
                 let dt = fluid.stable_dt();
                 fluid.advance_momentum(dt).unwrap();
-                body.exchange(&mut ib, &mut fluid, dt);
+                body.exchange(&mut ib, &mut fluid, dt).unwrap();
                 fluid.project(dt).unwrap();
             }
             (0..3).map(|c| fluid.velocity(c).to_vec()).collect::<Vec<_>>()
