@@ -265,7 +265,7 @@ fn momentum_exchange_is_equal_and_opposite() {
             *im = if i % 5 == 0 { 0.0 } else { 10.0 * rng.unit() };
         }
         for v in &mut body.vel {
-            *v = 2.0 * rng.unit() - 1.0;
+            *v = rng.signed();
         }
         let vel_before = body.vel.clone();
         let mut ib = IbCoupler::new(IbParams {
