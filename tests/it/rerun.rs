@@ -196,9 +196,9 @@ fn drum_recording_verifies_and_reads_back_frame_by_frame() {
     assert_eq!(back["cloth_triangles"], report["triangles"]);
 }
 
-#[test]
-fn curves_and_obstacles_are_recorded() {
-    let dir = scratch("chain");
+/// Writes `DIR/chain.json`: a chain pinned at both ends falling onto a ball
+/// above the ground (curves and obstacles in one scene).
+fn chain_scene(dir: &Path) -> PathBuf {
     let scene = dir.join("chain.json");
     std::fs::write(
         &scene,
@@ -218,6 +218,13 @@ fn curves_and_obstacles_are_recorded() {
         }"#,
     )
     .unwrap();
+    scene
+}
+
+#[test]
+fn curves_and_obstacles_are_recorded() {
+    let dir = scratch("chain");
+    let scene = chain_scene(&dir);
     let rrd = dir.join("chain.rrd");
     let report = drape_run(&scene, 200, &rrd);
     verify(&rrd);
@@ -521,22 +528,7 @@ fn entity_summary(back: &Value) -> Value {
 #[test]
 fn live_run_streams_what_the_file_recorder_writes() {
     let dir = scratch("live-run");
-    let chain = dir.join("chain.json");
-    std::fs::write(
-        &chain,
-        r#"{
-          "name": "chain_on_ball",
-          "mesh": {"kind": "chain", "start": [-1, 0, 0], "end": [1, 0, 0], "segments": 20},
-          "material": {"model": "fabric", "k": 1000, "m": 0.1, "kappa": 0.1},
-          "pin": {"vertices": [0, 20]},
-          "drive": {"gravity": [0, 0, -9.81]},
-          "integrator": {"scheme": "rk4", "dt": "auto", "omega_dt": 0.1},
-          "collision": {"obstacles": [{"kind": "sphere", "center": [0, 0, -0.4], "radius": 0.3}]},
-          "duration": 0.2,
-          "output": {"fps": 60}
-        }"#,
-    )
-    .unwrap();
+    let chain = chain_scene(&dir);
     for (name, scene, steps) in [
         ("drum", repo().join("scenes/drum.json"), 400),
         ("chain", chain, 200),
