@@ -47,6 +47,7 @@ struct RunReport {
     max_strain_final: f64,
     relax_residual: Option<f64>,
     stages: Vec<String>,
+    step_policy: super::run::StepPolicyReport,
     stable: bool,
     trip: Option<String>,
     spring_evals_per_s: f64,
@@ -297,6 +298,7 @@ fn run_report(session: &Session, s: &RunSummary, youngs: Option<&YoungsModulus>)
         max_strain_final: s.last.max_strain,
         relax_residual: session.relax_residual,
         stages: session.stages(),
+        step_policy: super::run::StepPolicyReport::of(session),
         stable: w.stable,
         trip: s.trip.map(|t| t.to_string()),
         spring_evals_per_s: evals_per_s(session, s),
@@ -353,6 +355,7 @@ fn print_text(session: &Session, s: &RunSummary, youngs: Option<&YoungsModulus>)
         s.last.max_strain
     );
     println!("  stages: {}", session.stages().join(", "));
+    println!("  step: {}", super::run::StepPolicyReport::of(session).reason);
     if let Some(c) = &s.chute {
         print_chute_text(session, c);
     }

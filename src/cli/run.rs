@@ -59,6 +59,32 @@ pub(super) fn cmd_run(a: RunArgs) -> anyhow::Result<()> {
     super::report::report_run(&session, &summary, a.json)
 }
 
+/// `step_policy` of `drape run --json`: the scheme and ωΔt the run stepped
+/// with and why (the scene file's policy, or the `--scheme`/`--dt` flags).
+#[derive(Debug, serde::Serialize)]
+pub(super) struct StepPolicyReport {
+    pub scheme: &'static str,
+    pub omega_dt: f64,
+    pub reason: String,
+    pub tolerance: Option<f64>,
+    pub source: &'static str,
+}
+
+impl StepPolicyReport {
+    pub fn of(session: &Session) -> Self {
+        let w = &session.world;
+        let p = w.params();
+        let sp = scene::StepPolicy::current(&session.scene, p.scheme, p.dt, w.omega_max(), "command line");
+        StepPolicyReport {
+            scheme: sp.scheme.name(),
+            omega_dt: sp.omega_dt,
+            reason: sp.reason,
+            tolerance: sp.tolerance,
+            source: sp.source,
+        }
+    }
+}
+
 /// `--scheme` and `--dt` over the scene's integrator; returns the parameters
 /// the run uses.
 fn apply_overrides(session: &mut Session, a: &RunArgs) -> anyhow::Result<Params> {

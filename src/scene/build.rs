@@ -3,8 +3,8 @@
 //! mesh, relaxation, perturbation, then ω_max and Δt.
 
 use crate::collide;
-use crate::scene::tolerance::choose_for_tolerance;
-use crate::scene::typed::{DtChoice, Perturb, Relax, Scene};
+use crate::scene::tolerance::StepPolicy;
+use crate::scene::typed::{Perturb, Relax, Scene};
 use crate::sim::mesh;
 use crate::sim::model::Springs;
 use crate::sim::{self, Params, Stepper, World};
@@ -126,16 +126,11 @@ pub fn build(scene: &Scene) -> Built {
     }
     world.refresh_omega();
     let omega = world.omega_max();
-    let (scheme, dt) = match scene.dt {
-        DtChoice::Seconds(s) => (scene.scheme, s),
-        DtChoice::Auto { omega_dt } => (scene.scheme, auto_dt(omega_dt, omega)),
-        DtChoice::Tolerance { tolerance } => {
-            let (s, h) = choose_for_tolerance(tolerance);
-            (s, auto_dt(h, omega))
-        }
-    };
+    // The scene's step policy (a tolerance through the work–precision fits,
+    // or its fixed scheme and ωΔt / Δt) sets the scheme and Δt.
+    let (policy, dt) = StepPolicy::of_scene(scene.dt, scene.scheme, omega);
     let mut p = world.params();
-    p.scheme = scheme;
+    p.scheme = policy.scheme;
     p.dt = dt;
     world.set_params_unchecked(p);
     let collider = scene
@@ -148,13 +143,5 @@ pub fn build(scene: &Scene) -> Built {
         stepper,
         relax_residual,
         collider,
-    }
-}
-
-fn auto_dt(omega_dt: f64, omega: f64) -> f64 {
-    if omega > 0.0 && omega.is_finite() {
-        omega_dt / omega
-    } else {
-        1e-3
     }
 }

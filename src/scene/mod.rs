@@ -10,7 +10,7 @@
 //! | `validate` | one validator per block (mesh, lines, material, pins, drive, initial, integrator, collision, fluid, output), sharing one context |
 //! | `typed` | the validated `Scene` |
 //! | `build` | `Scene` → `World`, `Stepper`, collider |
-//! | `tolerance` | scheme `"auto"`: the cheapest scheme for a tolerance |
+//! | `tolerance` | scheme `"auto"`: the cheapest scheme for a tolerance; `StepPolicy`, the step a run uses and why |
 //!
 //! JSON shapes live here and in `serve`; nothing in the numerical core
 //! derives `Deserialize` or `Serialize`.
@@ -26,7 +26,7 @@ use std::path::Path;
 
 pub use build::{Built, apply_perturb, build};
 pub use file::*;
-pub use tolerance::choose_for_tolerance;
+pub use tolerance::{PAPER_OMEGA_DT, StepPolicy, ToleranceChoice, choose_for_tolerance};
 pub use typed::{DtChoice, Perturb, Probe, Relax, Scene};
 pub use validate::collision;
 

@@ -1,6 +1,7 @@
 //! Scheme `"auto"`: the cheapest scheme and ωΔt for a tolerance, from
 //! measured work–precision fits.
 
+use crate::scene::typed::{DtChoice, Scene};
 use crate::sim::integrate::Scheme;
 
 /// Work–precision fits `error ≈ C (ωΔt)^p` of the fixed-step schemes, from
@@ -52,12 +53,27 @@ const WP_FITS: [WpFit; 4] = [
 /// measured stable range; the cost is force evaluations per unit ωt,
 /// evals_per_step / ωΔt. At 1e-6 this is RK4 at ωΔt ≈ 0.16.
 pub fn choose_for_tolerance(tolerance: f64) -> (Scheme, f64) {
+    let c = choice_for_tolerance(tolerance);
+    (c.scheme, c.omega_dt)
+}
+
+/// What [`choose_for_tolerance`] chose, with the error the fits predict at
+/// that step (the larger of the two scenes' C (ωΔt)^p; below the tolerance
+/// when the stable range, not the tolerance, limited the step).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ToleranceChoice {
+    pub scheme: Scheme,
+    pub omega_dt: f64,
+    pub predicted_error: f64,
+}
+
+fn choice_for_tolerance(tolerance: f64) -> ToleranceChoice {
     let tol = if tolerance.is_finite() && tolerance > 0.0 {
         tolerance
     } else {
         1e-6
     };
-    let mut best = (Scheme::Rk4, 0.1, f64::INFINITY);
+    let mut best = (&WP_FITS[1], 0.1, f64::INFINITY);
     for f in &WP_FITS {
         let h = f
             .fits
@@ -67,8 +83,148 @@ pub fn choose_for_tolerance(tolerance: f64) -> (Scheme, f64) {
             .clamp(1e-3, f.stable);
         let cost = f.evals_per_step / h;
         if cost < best.2 {
-            best = (f.scheme, h, cost);
+            best = (f, h, cost);
         }
     }
-    (best.0, best.1)
+    let (f, h, _) = best;
+    let predicted_error = f.fits.iter().map(|&(c, p)| c * h.powf(p)).fold(0.0, f64::max);
+    ToleranceChoice {
+        scheme: f.scheme,
+        omega_dt: h,
+        predicted_error,
+    }
+}
+
+/// Which scheme and ωΔt a run steps with, and why: the scene file's
+/// choice (a tolerance through the fits, or a fixed scheme and ωΔt or Δt),
+/// or a change made since (a live `PATCH /api/params`, a `--scheme`/`--dt`
+/// flag). Served as `step_policy` in the stats and params JSON and in
+/// `drape run --json`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepPolicy {
+    pub scheme: Scheme,
+    /// ω_max Δt of the step.
+    pub omega_dt: f64,
+    /// One line: where the choice came from and why.
+    pub reason: String,
+    /// The tolerance of scheme `"auto"` (None for a fixed scheme).
+    pub tolerance: Option<f64>,
+    /// What chose it: `"auto"`, `"scene"` or `"changed"`.
+    pub source: &'static str,
+}
+
+/// The paper's step (Li et al. 2013, RK4 at ωΔt = 0.1).
+pub const PAPER_OMEGA_DT: f64 = 0.1;
+
+fn is_paper(scheme: Scheme, omega_dt: f64) -> bool {
+    scheme == Scheme::Rk4 && (omega_dt - PAPER_OMEGA_DT).abs() < 5e-4
+}
+
+/// Short numbers for the reason line: 3 significant digits.
+fn sig3(v: f64) -> String {
+    if v != 0.0 && (v.abs() < 1e-3 || v.abs() >= 1e4) {
+        // 1.00e-4 → 1e-4, 3.10e-5 → 3.1e-5.
+        let e = format!("{v:.2e}");
+        let (mantissa, exp) = e.split_once('e').unwrap_or((&e, "0"));
+        let mantissa = mantissa.trim_end_matches('0').trim_end_matches('.');
+        format!("{mantissa}e{exp}")
+    } else {
+        let digits = (2 - v.abs().log10().floor() as i32).max(0) as usize;
+        format!("{v:.digits$}")
+    }
+}
+
+impl StepPolicy {
+    /// The scene file's choice, for a world whose ω_max is `omega_max`:
+    /// the scheme and Δt [`crate::scene::build`] sets.
+    pub fn of_scene(dt: DtChoice, scheme: Scheme, omega_max: f64) -> (Self, f64) {
+        let auto = |h: f64| {
+            if omega_max > 0.0 && omega_max.is_finite() {
+                h / omega_max
+            } else {
+                1e-3
+            }
+        };
+        match dt {
+            DtChoice::Tolerance { tolerance } => {
+                let c = choice_for_tolerance(tolerance);
+                let policy = StepPolicy {
+                    scheme: c.scheme,
+                    omega_dt: c.omega_dt,
+                    reason: format!(
+                        "auto: tolerance {} → {} at ωΔt {} (work–precision fit, error ≈ {})",
+                        sig3(tolerance),
+                        c.scheme.name(),
+                        sig3(c.omega_dt),
+                        sig3(c.predicted_error)
+                    ),
+                    tolerance: Some(tolerance),
+                    source: "auto",
+                };
+                (policy, auto(c.omega_dt))
+            }
+            DtChoice::Auto { omega_dt } => {
+                let paper = if is_paper(scheme, omega_dt) {
+                    " (paper)"
+                } else {
+                    ""
+                };
+                let policy = StepPolicy {
+                    scheme,
+                    omega_dt,
+                    reason: format!("scene file: {} at ωΔt {}{paper}", scheme.name(), sig3(omega_dt)),
+                    tolerance: None,
+                    source: "scene",
+                };
+                (policy, auto(omega_dt))
+            }
+            DtChoice::Seconds(s) => {
+                let policy = StepPolicy {
+                    scheme,
+                    omega_dt: s * omega_max,
+                    reason: format!(
+                        "scene file: {} at Δt {} s (ωΔt {})",
+                        scheme.name(),
+                        sig3(s),
+                        sig3(s * omega_max)
+                    ),
+                    tolerance: None,
+                    source: "scene",
+                };
+                (policy, s)
+            }
+        }
+    }
+
+    /// The policy of a run now stepping with `scheme` and `dt` at
+    /// `omega_max`: the scene file's when they are still the ones it chose,
+    /// otherwise a change `changed_by` made (e.g. "changed live by PATCH").
+    pub fn current(scene: &Scene, scheme: Scheme, dt: f64, omega_max: f64, changed_by: &str) -> Self {
+        let (policy, scene_dt) = Self::of_scene(scene.dt, scene.scheme, omega_max);
+        if policy.scheme == scheme && (dt - scene_dt).abs() <= 1e-9 * scene_dt.abs() {
+            return policy;
+        }
+        let omega_dt = dt * omega_max;
+        let paper = if is_paper(scheme, omega_dt) {
+            " (paper)"
+        } else {
+            ""
+        };
+        StepPolicy {
+            scheme,
+            omega_dt,
+            reason: format!("{changed_by}: {} at ωΔt {}{paper}", scheme.name(), sig3(omega_dt)),
+            tolerance: None,
+            source: "changed",
+        }
+    }
+
+    /// The short form for tables: `rk4 ωΔt 0.56 auto 1e-4`.
+    pub fn short(&self) -> String {
+        let why = match (self.source, self.tolerance) {
+            ("auto", Some(t)) => format!("auto {t:.0e}"),
+            (s, _) => s.to_string(),
+        };
+        format!("{} ωΔt {} {why}", self.scheme.name(), sig3(self.omega_dt))
+    }
 }

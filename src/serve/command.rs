@@ -13,6 +13,7 @@ use std::time::Instant;
 use tokio::sync::oneshot;
 
 use crate::run::session::Session;
+use crate::scene::StepPolicy;
 use crate::sim::{Diagnostics, ParamError, Params, ParamsUpdate};
 
 /// Where a command's answer goes. A caller that stopped waiting (a cancelled
@@ -184,13 +185,18 @@ pub struct SceneReply {
 }
 
 /// The answer to [`Command::Params`] and [`Command::SetParams`].
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct ParamsReply {
     pub params: Params,
     /// ω_max for the current k and m, rad/s.
     pub omega_max: f64,
     /// Largest stable Δt of the scheme, s.
     pub dt_limit: f64,
+    /// The step the simulation takes now, and why.
+    pub step_policy: StepPolicy,
+    /// The scene file's own step policy at the current ω_max, with its Δt
+    /// in seconds (what the client's "scene policy" choice PATCHes back).
+    pub scene_policy: (StepPolicy, f64),
 }
 
 /// The answer to [`Command::Load`].
@@ -271,6 +277,8 @@ pub struct Stats {
     pub omega_max: f64,
     pub dt: f64,
     pub dt_limit: f64,
+    /// The step the simulation takes now, and why.
+    pub step_policy: StepPolicy,
     /// False once the blow-up guard tripped (the last good state is kept).
     pub stable: bool,
     pub trip: Option<String>,

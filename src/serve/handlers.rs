@@ -13,6 +13,7 @@ use serde_json::{Value, json};
 
 use crate::run::session::Session;
 use crate::scene;
+use crate::scene::StepPolicy;
 use crate::scene::builtin::LookupError;
 use crate::serve::auth::{Caller, Presented};
 use crate::serve::command::{Command, NewScene, ParamsReply, SceneReply};
@@ -115,7 +116,30 @@ fn params_json(r: &ParamsReply) -> Value {
         "dt_limit": r.dt_limit,
         "omega_dt": r.omega_max * p.dt,
         "schemes": Scheme::ALL.map(|s| s.name()),
+        "step_policy": step_policy_json(&r.step_policy),
+        "scene_step_policy": scene_policy_json(&r.scene_policy),
     })
+}
+
+/// `step_policy`: the scheme and ωΔt the simulation steps with, why (one
+/// line), the tolerance of scheme `"auto"` (null otherwise) and what chose
+/// it (`"auto"`, `"scene"`, `"changed"`).
+pub(super) fn step_policy_json(p: &StepPolicy) -> Value {
+    json!({
+        "scheme": p.scheme.name(),
+        "omega_dt": p.omega_dt,
+        "reason": p.reason,
+        "tolerance": p.tolerance,
+        "source": p.source,
+    })
+}
+
+/// `scene_step_policy`: the scene file's own policy with its Δt in seconds,
+/// so a client can PATCH `{scheme, dt}` back to it.
+fn scene_policy_json((p, dt): &(StepPolicy, f64)) -> Value {
+    let mut v = step_policy_json(p);
+    v["dt"] = json!(dt);
+    v
 }
 
 #[derive(Debug, Deserialize)]
@@ -398,6 +422,7 @@ pub(super) fn stats_json(inner: &Inner, s: &Stats) -> Value {
         "dt": s.dt,
         "dt_limit": s.dt_limit,
         "omega_dt": s.omega_max * s.dt,
+        "step_policy": step_policy_json(&s.step_policy),
         "stable": s.stable,
         "trip": s.trip,
         "running": s.running,

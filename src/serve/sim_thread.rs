@@ -51,6 +51,7 @@ use tokio::sync::{oneshot, watch};
 use crate::run::flow_slice::FlowSlice;
 use crate::run::frame::Frame;
 use crate::run::session::Session;
+use crate::scene::StepPolicy;
 use crate::serve::command::{
     Command, Loaded, NewScene, ParamsReply, RecordTo, Reply, SceneInfo, SceneReply, SimClock,
 };
@@ -404,8 +405,23 @@ impl std::fmt::Debug for Sim {
     }
 }
 
+/// The step the running scene takes now: its file's policy until a PATCH
+/// changes the scheme, Δt, k or m (any of which moves ωΔt off it).
+fn live_policy(session: &Session) -> StepPolicy {
+    let w = &session.world;
+    let p = w.params();
+    StepPolicy::current(
+        &session.scene,
+        p.scheme,
+        p.dt,
+        w.omega_max(),
+        "changed live by PATCH",
+    )
+}
+
 impl Stats {
     fn of(session: &mut Session, running: bool, pacing: Pacing) -> Self {
+        let step_policy = live_policy(session);
         let w = &mut session.world;
         let diag = w.diagnostics();
         Stats {
@@ -417,6 +433,7 @@ impl Stats {
             omega_max: w.omega_max(),
             dt: w.params().dt,
             dt_limit: w.dt_limit(),
+            step_policy,
             stable: w.stable,
             trip: w.trip.map(|t| t.to_string()),
             running,
@@ -555,10 +572,13 @@ impl Sim {
 
     fn params_reply(&self) -> ParamsReply {
         let w = &self.session.world;
+        let scene = &self.session.scene;
         ParamsReply {
             params: w.params(),
             omega_max: w.omega_max(),
             dt_limit: w.dt_limit(),
+            step_policy: live_policy(&self.session),
+            scene_policy: StepPolicy::of_scene(scene.dt, scene.scheme, w.omega_max()),
         }
     }
 
@@ -794,6 +814,7 @@ impl Sim {
             omega_max: w.omega_max(),
             dt: w.params().dt,
             dt_limit: w.dt_limit(),
+            step_policy: live_policy(&self.session),
             stable: w.stable,
             trip: w.trip.map(|t| t.to_string()),
             running: self.running,

@@ -550,8 +550,52 @@ test('the real-time badge shows the scheme and ωΔt, and the step policy and a 
   assert.equal(await p.locator('#st-rec-row').isVisible(), true);
   await p.close();
   assert.deepEqual(errors, []);
-  assert.equal(await page.locator('#st-policy').isHidden(), true, 'no policy, no reason line');
+  // This server sends its own step policy: the reason line says it.
+  const now = (await api('GET', '/params')).body.step_policy;
+  await page.waitForFunction((r) => document.getElementById('st-policy').textContent === `step choice: ${r}`, now.reason);
+  assert.equal(await page.locator('#st-policy').isVisible(), true);
   assert.equal(await page.locator('#st-rec-row').isHidden(), true, 'not recording, no row');
+});
+
+test('hanging shows its auto step policy; the paper RK4 preset and the policy preset switch it live', async () => {
+  const choice = () => page.locator('#st-choice').textContent();
+  const reason = () => page.locator('#st-policy').textContent();
+  await page.locator('#scene-select').selectOption('hanging');
+  await page.waitForFunction(() => window.drapeClient.sceneName === 'hanging');
+  const params = (await api('GET', '/params')).body;
+  assert.equal(params.step_policy.source, 'auto');
+  assert.equal(params.step_policy.tolerance, 1e-4);
+  const auto = `rk4 · ωΔt ${params.step_policy.omega_dt.toFixed(3)}`;
+  await page.waitForFunction((t) => document.getElementById('st-choice').textContent === t, auto);
+  assert.match(await reason(), /^step choice: auto: tolerance 1e-4 → rk4 at ωΔt 0\.56\d* \(work–precision fit, error ≈ /);
+  assert.equal(await page.locator('#btn-policy').textContent(), 'auto (tolerance 1e-4)');
+  // The badge says whether the scene keeps up (green) or falls behind (amber).
+  await page.waitForFunction(() => /^(keeps up|behind) \(×\d/.test(document.getElementById('st-rt').textContent));
+  const badge = await page.evaluate(() => [document.getElementById('st-rt').textContent, document.getElementById('st-rt').className]);
+  assert.equal(badge[1], badge[0].startsWith('keeps up') ? 'badge good' : 'badge warn', badge.join(' / '));
+
+  // One click: the paper's RK4 at ωΔt 0.1.
+  await page.locator('#btn-paper').click();
+  await page.waitForFunction(() => document.getElementById('st-choice').textContent === 'rk4 · ωΔt 0.100');
+  await page.waitForFunction(() => document.getElementById('st-policy').textContent.includes('PATCH'));
+  assert.equal(await reason(), 'step choice: changed live by PATCH: rk4 at ωΔt 0.100 (paper)');
+  const paper = (await api('GET', '/params')).body;
+  assert.equal(paper.scheme, 'rk4');
+  assert.ok(Math.abs(paper.omega_dt - 0.1) < 1e-9, `ωΔt ${paper.omega_dt}`);
+  assert.equal(paper.step_policy.source, 'changed');
+
+  // And back to the policy, from the scheme menu this time.
+  await page.locator('#scheme-select').selectOption('@policy');
+  await page.waitForFunction((t) => document.getElementById('st-choice').textContent === t, auto);
+  await page.waitForFunction(() => document.getElementById('st-policy').textContent.startsWith('step choice: auto:'));
+  assert.equal((await api('GET', '/params')).body.step_policy.source, 'auto');
+  assert.equal(await page.locator('#scheme-select').inputValue(), 'rk4');
+  assert.equal(await choice(), auto);
+
+  await page.locator('#scene-select').selectOption('drum');
+  await page.waitForFunction(() => window.drapeClient.sceneName === 'drum');
+  await page.waitForFunction(() => document.getElementById('st-policy').textContent === 'step choice: scene file: rk4 at ωΔt 0.100 (paper)');
+  assert.deepEqual(consoleErrors, []);
 });
 
 test('a server with a control token refuses a viewer, accepts the token', async () => {

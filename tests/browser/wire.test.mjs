@@ -20,7 +20,8 @@ import {
 } from '../../web/js/wire.js';
 import { mayControl, splitToken, wsUrl } from '../../web/js/access.js';
 import { stepsPerFrame, MAX_MANUAL_STEPS } from '../../web/js/state.js';
-import { choiceText, realTimeText, recordingText, stepChoice } from '../../web/js/stats.js';
+import { choiceText, keepsUp, realTimeClass, realTimeText, recordingText, stepChoice } from '../../web/js/stats.js';
+import { PAPER_OMEGA_DT, policyLabel, presetPatch } from '../../web/js/step.js';
 
 /** A seeded generator (xorshift32), so a failure can be replayed. */
 function rng(seed) {
@@ -300,7 +301,7 @@ test('step button: one output frame of steps at the scene rate', () => {
 test('real-time badge: scheme, ωΔt and the reason when the server gives them', () => {
   const s = { running: true, keeping_real_time: true, real_time_factor: 1.234, pacing: 'realtime', omega_dt: 0.1 };
   const params = { scheme: 'rk4', omega_dt: 0.1 };
-  assert.equal(realTimeText(s), 'yes (×1.23)');
+  assert.equal(realTimeText(s), 'keeps up (×1.23)');
   assert.equal(choiceText(s, params), 'rk4 · ωΔt 0.100');
   assert.deepEqual(stepChoice(s, params), { scheme: 'rk4', omegaDt: 0.1, reason: null });
   const chosen = { ...s, step_policy: { scheme: 'verlet', omega_dt: 0.5, reason: 'energy error 1e-3 at 0.5' } };
@@ -311,8 +312,41 @@ test('real-time badge: scheme, ωΔt and the reason when the server gives them',
   // Paused, no params yet, no policy: just what is known.
   assert.equal(realTimeText({ running: false }), '–');
   assert.equal(choiceText({ running: false }, null), '');
-  assert.equal(realTimeText({ running: true, keeping_real_time: false, real_time_factor: 0.5, pacing: 'fast' }), 'no (×0.50, fast)');
-  assert.equal(realTimeText({ running: true, keeping_real_time: true, real_time_factor: null }), 'yes');
+  assert.equal(realTimeText({ running: true, keeping_real_time: false, real_time_factor: 0.5, pacing: 'fast' }), 'behind (×0.50, fast)');
+  assert.equal(realTimeText({ running: true, keeping_real_time: true, real_time_factor: null }), 'keeps up');
+});
+
+test('real-time badge: green when the scene keeps up at ≥ 1×, amber behind, plain paused', () => {
+  const rt = { running: true, pacing: 'realtime', real_time_factor: 0.99 };
+  assert.equal(keepsUp({ ...rt, keeping_real_time: true }), true, 'real-time pacing: the server says');
+  assert.equal(realTimeClass({ ...rt, keeping_real_time: true }), 'badge good');
+  assert.equal(keepsUp({ ...rt, keeping_real_time: false, real_time_factor: 0.27 }), false);
+  assert.equal(realTimeText({ ...rt, keeping_real_time: false, real_time_factor: 0.27 }), 'behind (×0.27)');
+  assert.equal(realTimeClass({ ...rt, keeping_real_time: false }), 'badge warn');
+  const fast = { running: true, pacing: 'fast', keeping_real_time: true };
+  assert.equal(keepsUp({ ...fast, real_time_factor: 2.8 }), true, 'fast pacing: the factor itself');
+  assert.equal(keepsUp({ ...fast, real_time_factor: 0.97 }), false);
+  assert.equal(keepsUp({ ...fast, real_time_factor: null }), null);
+  assert.equal(realTimeClass({ running: false }), 'badge');
+  assert.equal(keepsUp(null), null);
+});
+
+test('step presets: the paper RK4 at ωΔt 0.1 and back to the scene policy', () => {
+  const params = {
+    omega_max: 1165.72,
+    scene_step_policy: { scheme: 'rk4', omega_dt: 0.561, dt: 0.561 / 1165.72, source: 'auto', tolerance: 1e-4, reason: 'auto: …' },
+  };
+  assert.deepEqual(presetPatch('paper', params), { scheme: 'rk4', dt: PAPER_OMEGA_DT / 1165.72 });
+  assert.deepEqual(presetPatch('policy', params), { scheme: 'rk4', dt: 0.561 / 1165.72 });
+  assert.equal(policyLabel(params), 'auto (tolerance 1e-4)');
+  const fixed = { omega_max: 102.46, scene_step_policy: { scheme: 'verlet', omega_dt: 0.9, dt: 0.9 / 102.46, source: 'scene', tolerance: null } };
+  assert.equal(policyLabel(fixed), 'scene file: verlet ωΔt 0.900');
+  assert.equal(policyLabel({ ...params, scene_step_policy: { ...params.scene_step_policy, tolerance: 2.5e-6 } }), 'auto (tolerance 2.5e-6)');
+  // An older server (no policy, no ω_max): no preset, a plain label.
+  assert.equal(presetPatch('paper', { omega_max: null }), null);
+  assert.equal(presetPatch('policy', { omega_max: 10 }), null);
+  assert.equal(presetPatch('paper', null), null);
+  assert.equal(policyLabel({}), 'scene policy');
 });
 
 test('recording row: the file, or why the recorder stopped', () => {

@@ -18,4 +18,5 @@ mod physics;
 #[cfg(feature = "rerun")]
 mod rerun;
 mod server;
+mod step_policy;
 mod sweep;

@@ -8,6 +8,7 @@ import { api } from './api.js';
 import { clearPlot } from './plot.js';
 import { $, client, finite, stepsPerFrame } from './state.js';
 import { showStats } from './stats.js';
+import { policyLabel, presetPatch } from './step.js';
 import { setWireframe } from './view.js';
 
 // Log sliders: position 0..1000 maps to [min, max] logarithmically.
@@ -89,10 +90,21 @@ export function showParams(params, force = false) {
     $(`slider-${p.key}`).value = toSlider(p, params[p.key]);
   }
   const sel = $('scheme-select');
-  if (sel.options.length !== params.schemes.length) {
-    sel.replaceChildren(...params.schemes.map((s) => new Option(s, s)));
+  if (sel.dataset.schemes !== params.schemes.join(',')) {
+    // The schemes, then the two presets of the step (values '@paper',
+    // '@policy'), which PATCH a scheme and a Δt together.
+    const presets = document.createElement('optgroup');
+    presets.label = 'step';
+    presets.append(new Option('paper: RK4 ωΔt 0.1', '@paper'), new Option('scene policy', '@policy'));
+    sel.replaceChildren(...params.schemes.map((s) => new Option(s, s)), presets);
+    sel.dataset.schemes = params.schemes.join(',');
   }
   sel.value = params.scheme;
+  const label = policyLabel(params);
+  sel.querySelector('option[value="@policy"]').textContent = label;
+  $('btn-policy').textContent = label;
+  $('btn-paper').disabled = client.viewOnly || !presetPatch('paper', params);
+  $('btn-policy').disabled = client.viewOnly || !presetPatch('policy', params);
   // dt_limit is null (JSON for ∞) when nothing is integrated (every vertex pinned).
   $('num-dt').title = finite(params.dt_limit) ? `stability limit ${params.dt_limit.toExponential(3)} s` : 'no stability limit';
 }
@@ -117,8 +129,19 @@ export async function loadSceneList() {
 }
 
 async function patchParam(key, value) {
+  return patchParams({ [key]: value }, key);
+}
+
+/** A step preset ('paper' or 'policy', step.js): its scheme and Δt in one PATCH. */
+async function applyPreset(which) {
+  const body = presetPatch(which, client.params);
+  if (body) await patchParams(body, 'scheme');
+  else showError(`the server's parameters do not say how to apply the ${which} step`, 'scheme');
+}
+
+async function patchParams(body, key) {
   try {
-    const params = await api('PATCH', '/params', { [key]: value });
+    const params = await api('PATCH', '/params', body);
     clearError();
     showParams(params, true);
   } catch (e) {
@@ -179,7 +202,13 @@ export function initPanel(onSceneLoaded) {
       control({ action: client.stats && client.stats.running ? 'pause' : 'play' });
     }
   });
-  $('scheme-select').addEventListener('change', (ev) => patchParam('scheme', ev.target.value));
+  $('scheme-select').addEventListener('change', (ev) => {
+    const v = ev.target.value;
+    if (v === '@paper' || v === '@policy') applyPreset(v.slice(1));
+    else patchParam('scheme', v);
+  });
+  $('btn-paper').onclick = () => applyPreset('paper');
+  $('btn-policy').onclick = () => applyPreset('policy');
   $('scene-select').addEventListener('change', async (ev) => {
     try {
       const info = await api('POST', '/scene', { name: ev.target.value });

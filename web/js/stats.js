@@ -1,6 +1,8 @@
-// The stats table (sim time, steps/s, frames/s received, ω_max·Δt, the real
-// time badge with the scheme and ωΔt stepped with, stability, recording) from `{"type":"stats"}` messages and the answers of
-// `POST /api/control`, plus the energy plot fed from the same messages.
+// The stats table (sim time, steps/s, frames/s received, ω_max·Δt, the
+// real-time badge — green when the scene keeps up at ≥ 1× — with the scheme
+// and ωΔt stepped with and the step policy's reason, stability, recording)
+// from `{"type":"stats"}` messages and the answers of `POST /api/control`,
+// plus the energy plot fed from the same messages.
 
 import { plotEnergy } from './plot.js';
 import { $, client, finite } from './state.js';
@@ -34,11 +36,33 @@ export function stepChoice(s, params) {
   };
 }
 
-/** The real-time part of the "real time" row: "yes (×1.02)", "–" when paused. */
+/**
+ * Whether the scene keeps up with wall time: true when it runs at ≥ 1× (in
+ * real-time pacing the server's `keeping_real_time`, which allows the
+ * measuring window's jitter; in fast pacing the factor itself), false when
+ * it falls behind, null when paused or not yet measured. Pure.
+ */
+export function keepsUp(s) {
+  if (!s || !s.running) return null;
+  if (s.pacing === 'fast') return finite(s.real_time_factor) ? s.real_time_factor >= 1 : null;
+  return typeof s.keeping_real_time === 'boolean' ? s.keeping_real_time : null;
+}
+
+/**
+ * The real-time badge: "keeps up (×1.02)" or "behind (×0.27)", ", fast"
+ * when not paced, "–" when paused. Pure.
+ */
 export function realTimeText(s) {
   if (!s.running) return '–';
-  if (!finite(s.real_time_factor)) return s.keeping_real_time ? 'yes' : 'no';
-  return `${s.keeping_real_time ? 'yes' : 'no'} (×${s.real_time_factor.toFixed(2)}${s.pacing === 'fast' ? ', fast' : ''})`;
+  const verdict = keepsUp(s) === false ? 'behind' : 'keeps up';
+  if (!finite(s.real_time_factor)) return verdict;
+  return `${verdict} (×${s.real_time_factor.toFixed(2)}${s.pacing === 'fast' ? ', fast' : ''})`;
+}
+
+/** The badge's class: green at ≥ 1×, amber behind, plain when paused. Pure. */
+export function realTimeClass(s) {
+  const k = keepsUp(s);
+  return k === null ? 'badge' : k ? 'badge good' : 'badge warn';
 }
 
 /** The step part of the "real time" row: "rk4 · ωΔt 0.100" ("" when unknown). */
@@ -54,10 +78,12 @@ export function showStats(s) {
   $('st-sps').textContent = s.running ? Math.round(s.steps_per_second).toLocaleString('en') : 'paused';
   const limit = finite(s.dt_limit) ? s.omega_max * s.dt_limit : NaN;
   $('st-wdt').textContent = `${s.omega_dt.toFixed(4)}${Number.isFinite(limit) ? ` / ${limit.toFixed(3)}` : ''}`;
-  $('st-rt').textContent = realTimeText(s);
+  const rt = $('st-rt');
+  rt.textContent = realTimeText(s);
+  rt.className = realTimeClass(s);
   $('st-choice').textContent = choiceText(s, client.params);
   const { reason } = stepChoice(s, client.params);
-  $('st-rt').closest('td').title = reason ? `step choice: ${reason}` : '';
+  rt.closest('td').title = reason ? `step choice: ${reason}` : '';
   $('st-policy').textContent = reason ? `step choice: ${reason}` : '';
   $('st-policy').hidden = !reason;
   const badge = $('st-stable');
