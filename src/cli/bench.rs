@@ -305,6 +305,8 @@ struct LiveReport {
     tolerance: Option<f64>,
     /// Why the run uses its scheme and Δt, in words.
     why: String,
+    /// The step policy as `drape run --json` reports it.
+    step_policy: super::run::StepPolicyReport,
     omega_dt: f64,
     /// s.
     dt: f64,
@@ -355,6 +357,7 @@ impl From<&LiveRow> for LiveReport {
                 _ => None,
             },
             why: r.step_choice.why(r.scheme, r.omega_dt),
+            step_policy: super::run::StepPolicyReport::from(&r.step_policy),
             omega_dt: r.omega_dt,
             dt: r.dt,
             duration: r.length.duration,
@@ -453,8 +456,8 @@ fn live_scenes(a: &LiveArgs) -> anyhow::Result<(Vec<PathBuf>, Vec<crate::scene::
 
 fn print_live_header() {
     println!(
-        "{:<24} {:>6} {:<16} {:>7} {:>10} {:>7} {:>7} {:>8} {:>7} {:>10} {:<6} stages",
-        "scene", "verts", "scheme", "ωΔt", "Δt s", "steps", "sim s", "wall s", "RT ×", "springs/s", "target"
+        "{:<24} {:>6} {:<30} {:>10} {:>7} {:>7} {:>8} {:>7} {:>10} {:<6} stages",
+        "scene", "verts", "step policy", "Δt s", "steps", "sim s", "wall s", "RT ×", "springs/s", "target"
     );
 }
 
@@ -465,11 +468,10 @@ fn print_live_row(r: &LiveRow) {
         Some(false) => "NO",
     };
     println!(
-        "{:<24} {:>6} {:<16} {:>7.3} {:>10.3e} {:>7} {:>7.3} {:>8.3} {:>7.2} {:>10.2e} {:<6} {}",
+        "{:<24} {:>6} {:<30} {:>10.3e} {:>7} {:>7.3} {:>8.3} {:>7.2} {:>10.2e} {:<6} {}",
         r.scene,
         r.vertices,
-        r.scheme.name(),
-        r.omega_dt,
+        r.step_policy.short(),
         r.dt,
         r.steps,
         r.sim_time,
@@ -491,7 +493,7 @@ fn print_live_notes(rows: &[LiveRow]) {
             println!("  {}: ran {n}", r.scene);
         }
         if r.step_choice != StepChoice::OmegaDt {
-            println!("  {}: {}", r.scene, r.step_choice.why(r.scheme, r.omega_dt));
+            println!("  {}: {}", r.scene, r.step_policy.reason);
         }
         if !r.stable {
             println!(

@@ -75,10 +75,16 @@ impl StepPolicyReport {
         let w = &session.world;
         let p = w.params();
         let sp = scene::StepPolicy::current(&session.scene, p.scheme, p.dt, w.omega_max(), "command line");
+        Self::from(&sp)
+    }
+}
+
+impl From<&scene::StepPolicy> for StepPolicyReport {
+    fn from(sp: &scene::StepPolicy) -> Self {
         StepPolicyReport {
             scheme: sp.scheme.name(),
             omega_dt: sp.omega_dt,
-            reason: sp.reason,
+            reason: sp.reason.clone(),
             tolerance: sp.tolerance,
             source: sp.source,
         }

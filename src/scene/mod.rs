@@ -26,7 +26,9 @@ use std::path::Path;
 
 pub use build::{Built, apply_perturb, build};
 pub use file::*;
-pub use tolerance::{PAPER_OMEGA_DT, StepPolicy, ToleranceChoice, choose_for_tolerance};
+pub use tolerance::{
+    PAPER_OMEGA_DT, StepPolicy, ToleranceChoice, choice_for_tolerance, choose_for_tolerance,
+};
 pub use typed::{DtChoice, Perturb, Probe, Relax, Scene};
 pub use validate::collision;
 

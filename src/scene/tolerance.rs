@@ -67,7 +67,8 @@ pub struct ToleranceChoice {
     pub predicted_error: f64,
 }
 
-fn choice_for_tolerance(tolerance: f64) -> ToleranceChoice {
+/// [`choose_for_tolerance`] with the error the fits predict at its step.
+pub fn choice_for_tolerance(tolerance: f64) -> ToleranceChoice {
     let tol = if tolerance.is_finite() && tolerance > 0.0 {
         tolerance
     } else {
@@ -122,14 +123,21 @@ fn is_paper(scheme: Scheme, omega_dt: f64) -> bool {
 
 /// Short numbers for the reason line: 3 significant digits.
 fn sig3(v: f64) -> String {
-    if v != 0.0 && (v.abs() < 1e-3 || v.abs() >= 1e4) {
+    if !v.is_finite() {
+        return format!("{v}");
+    }
+    if v == 0.0 {
+        return "0".into();
+    }
+    if v.abs() < 1e-3 || v.abs() >= 1e4 {
         // 1.00e-4 → 1e-4, 3.10e-5 → 3.1e-5.
         let e = format!("{v:.2e}");
         let (mantissa, exp) = e.split_once('e').unwrap_or((&e, "0"));
         let mantissa = mantissa.trim_end_matches('0').trim_end_matches('.');
         format!("{mantissa}e{exp}")
     } else {
-        let digits = (2 - v.abs().log10().floor() as i32).max(0) as usize;
+        // |v| in [1e-3, 1e4): log10 in [-3, 4), so 0..=5 decimals.
+        let digits = (2 - v.abs().log10().floor() as i32).clamp(0, 5) as usize;
         format!("{v:.digits$}")
     }
 }
@@ -226,5 +234,77 @@ impl StepPolicy {
             (s, _) => s.to_string(),
         };
         format!("{} ωΔt {} {why}", self.scheme.name(), sig3(self.omega_dt))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tolerance_policy_says_what_the_fits_chose_and_predict() {
+        let omega = 1000.0;
+        let (p, dt) = StepPolicy::of_scene(DtChoice::Tolerance { tolerance: 1e-4 }, Scheme::Rk4, omega);
+        let (s, h) = choose_for_tolerance(1e-4);
+        assert_eq!(
+            (p.scheme, p.omega_dt, p.source, p.tolerance),
+            (s, h, "auto", Some(1e-4))
+        );
+        assert!((dt - h / omega).abs() < 1e-18);
+        let c = choice_for_tolerance(1e-4);
+        assert!(c.predicted_error <= 1e-4 * (1.0 + 1e-9), "{c:?}");
+        assert!(
+            p.reason.starts_with("auto: tolerance 1e-4 → rk4 at ωΔt 0.56"),
+            "{}",
+            p.reason
+        );
+        assert!(
+            p.reason.contains("work–precision fit, error ≈ 1e-4"),
+            "{}",
+            p.reason
+        );
+        assert_eq!(p.short(), "rk4 ωΔt 0.561 auto 1e-4");
+    }
+
+    #[test]
+    fn fixed_steps_name_the_scene_file_and_the_paper() {
+        let (p, dt) = StepPolicy::of_scene(DtChoice::Auto { omega_dt: 0.1 }, Scheme::Rk4, 50.0);
+        assert_eq!(p.reason, "scene file: rk4 at ωΔt 0.100 (paper)");
+        assert_eq!((p.source, p.tolerance, dt), ("scene", None, 0.1 / 50.0));
+        let (p, dt) = StepPolicy::of_scene(DtChoice::Seconds(2e-4), Scheme::Verlet, 1000.0);
+        assert_eq!(p.reason, "scene file: verlet at Δt 2e-4 s (ωΔt 0.200)");
+        assert_eq!(dt, 2e-4);
+        assert!((p.omega_dt - 0.2).abs() < 1e-15);
+        // Nothing integrated (every vertex pinned): ω_max 0, or not finite.
+        for omega in [0.0, f64::INFINITY, f64::NAN] {
+            let (p, _) = StepPolicy::of_scene(DtChoice::Seconds(1e-4), Scheme::Rk4, omega);
+            assert!(
+                p.reason.starts_with("scene file: rk4 at Δt 1e-4 s (ωΔt "),
+                "{}",
+                p.reason
+            );
+        }
+        assert_eq!(sig3(0.0), "0");
+        assert_eq!(sig3(123.456), "123");
+        assert_eq!(sig3(0.001234), "0.00123");
+        assert_eq!(sig3(3.1e-5), "3.1e-5");
+    }
+
+    #[test]
+    fn current_is_the_scene_policy_until_the_step_changes() {
+        let json = r#"{"name": "t", "mesh": {"kind": "grid", "size": [1, 1], "cells": [4, 4]},
+            "material": {"model": "fabric", "k": 1000, "m": 0.5}, "pin": {"boundary": true},
+            "integrator": {"scheme": "auto", "tolerance": 1e-5}}"#;
+        let scene = crate::scene::parse_str(json, "t", std::path::Path::new(".")).unwrap();
+        let omega = 80.0;
+        let (own, dt) = StepPolicy::of_scene(scene.dt, scene.scheme, omega);
+        assert_eq!(StepPolicy::current(&scene, own.scheme, dt, omega, "x"), own);
+        let paper = StepPolicy::current(&scene, Scheme::Rk4, 0.1 / omega, omega, "changed live by PATCH");
+        assert_eq!(paper.reason, "changed live by PATCH: rk4 at ωΔt 0.100 (paper)");
+        assert_eq!((paper.source, paper.tolerance), ("changed", None));
+        // Same Δt but a stiffer world (ω_max up): no longer the policy.
+        let stiff = StepPolicy::current(&scene, own.scheme, dt, 2.0 * omega, "changed live by PATCH");
+        assert_eq!(stiff.source, "changed");
+        assert!((stiff.omega_dt - 2.0 * own.omega_dt).abs() < 1e-12);
     }
 }

@@ -3,7 +3,7 @@
 //! `Session`, the same `headless::run` with its frames and diagnostics at
 //! output rate, no sinks), and what that run measured: the real-time factor
 //! sim_time / wall_s, spring evaluations per second, the stages its step
-//! runs and how its scheme and Δt were chosen.
+//! runs and its step policy (scheme, ωΔt and why, `scene::StepPolicy`).
 //!
 //! The wall time is the run summary's own (`RunSummary::wall_s`: the
 //! stepping loop with its output frames, not the scene's build or relax), so
@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 use crate::run::headless::{self, RunSummary};
 use crate::run::session::Session;
 use crate::run::sink::SinkError;
-use crate::scene::{DtChoice, Scene};
+use crate::scene::{DtChoice, Scene, StepPolicy};
 use crate::sim::integrate::Scheme;
 
 /// Headless real-time factor a non-fluid scene should reach, so that the
@@ -138,6 +138,9 @@ pub struct LiveRow {
     pub springs: usize,
     pub scheme: Scheme,
     pub step_choice: StepChoice,
+    /// The scheme and ωΔt the run stepped with and why (as `drape run
+    /// --json` reports it in `step_policy`).
+    pub step_policy: StepPolicy,
     /// ω_max Δt.
     pub omega_dt: f64,
     /// s.
@@ -253,6 +256,7 @@ fn row(
         springs: w.topo.springs.len(),
         scheme: p.scheme,
         step_choice,
+        step_policy: StepPolicy::current(&session.scene, p.scheme, p.dt, w.omega_max(), "changed"),
         omega_dt: w.omega_max() * p.dt,
         dt: p.dt,
         length,
@@ -339,6 +343,9 @@ mod tests {
         assert_eq!(r.steps, expected_steps);
         assert!((r.sim_time - r.steps as f64 * r.dt).abs() < 1e-9);
         assert_eq!(r.step_choice, StepChoice::OmegaDt);
+        assert_eq!(r.step_policy.source, "scene");
+        assert_eq!(r.step_policy.scheme, r.scheme);
+        assert!((r.step_policy.omega_dt - r.omega_dt).abs() < 1e-12);
         assert!(r.stages.iter().any(|s| s.starts_with("integrate:")));
         assert_eq!(r.target(), Some(TARGET_RTF));
         assert_eq!(r.meets_target(), Some(r.rtf() >= TARGET_RTF));
