@@ -196,7 +196,10 @@ def run_warp(params):
     import warp as wp
 
     wp.config.quiet = True
+    wp.config.mode = "release"
     wp.init()
+    # Forward kernels only (no adjoints to compile or carry).
+    wp.set_module_options({"enable_backward": False})
     n, steps, h = params["n"], params["steps"], params["dt"]
     x0, offsets, cols, lens, fixed, springs = build_problem(n)
     nv = n * n

@@ -92,14 +92,17 @@ pub fn run(
         let n = per.min(steps - done);
         let rep = session.step_n(n);
         done += rep.steps;
-        let f = session.frame();
+        // The output-rate guard and diagnostics; the frame's f32 copy of
+        // the positions only when a sink will read it.
+        session.world.check_and_snapshot();
+        let diag = session.world.diagnostics();
         if !session.world.stable {
             // The guard restored the last good state: report it but do
             // not emit a frame of a state already emitted.
-            last = f.diag;
+            last = diag;
             break;
         }
-        max_abs_drift = max_abs_drift.max(f.diag.energy_rel_drift.abs());
+        max_abs_drift = max_abs_drift.max(diag.energy_rel_drift.abs());
         if let (Some(c), Some(d)) = (&mut chute, session.chute_diag()) {
             c.last = d;
             if d.drag > c.drag_max {
@@ -109,11 +112,14 @@ pub fn run(
             c.area_max = c.area_max.max(d.projected_area);
             c.line_tension_max = c.line_tension_max.max(d.line_tension_max);
         }
-        for s in sinks.iter_mut() {
-            s.frame(session, &f)?;
+        if !sinks.is_empty() {
+            let f = session.frame_with(diag);
+            for s in sinks.iter_mut() {
+                s.frame(session, &f)?;
+            }
         }
         frames += 1;
-        last = f.diag;
+        last = diag;
         progress(done);
     }
     for s in sinks.iter_mut() {

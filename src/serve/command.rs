@@ -316,3 +316,53 @@ pub struct Stats {
     /// Why the last recording stopped by itself (it reached its size cap).
     pub record_stopped: Option<String>,
 }
+
+/// The step the running scene takes now: its file's policy until a PATCH
+/// changes the scheme, Δt, k or m (any of which moves ωΔt off it).
+pub(super) fn live_policy(session: &Session) -> StepPolicy {
+    let w = &session.world;
+    let p = w.params();
+    StepPolicy::current(
+        &session.scene,
+        p.scheme,
+        p.dt,
+        w.omega_max(),
+        "changed live by PATCH",
+    )
+}
+
+impl Stats {
+    pub(super) fn of(session: &mut Session, running: bool, pacing: Pacing) -> Self {
+        let step_policy = live_policy(session);
+        let w = &mut session.world;
+        let diag = w.diagnostics();
+        Stats {
+            scene_gen: session.scene_gen,
+            time: w.state.t,
+            steps: w.state.step,
+            steps_per_second: 0.0,
+            diag,
+            omega_max: w.omega_max(),
+            dt: w.params().dt,
+            dt_limit: w.dt_limit(),
+            step_policy,
+            stable: w.stable,
+            trip: w.trip.map(|t| t.to_string()),
+            running,
+            pacing,
+            real_time_factor: 0.0,
+            keeping_real_time: true,
+            uptime_s: 0.0,
+            frames_published: 0,
+            frames_missed: 0,
+            frame_late_max_s: 0.0,
+            frames_late: 0,
+            step_cost_s: 0.0,
+            flow_slices: 0,
+            flow_slice_cost_s: 0.0,
+            recording: None,
+            record_error: None,
+            record_stopped: None,
+        }
+    }
+}

@@ -51,7 +51,6 @@ use tokio::sync::{oneshot, watch};
 use crate::run::flow_slice::FlowSlice;
 use crate::run::frame::Frame;
 use crate::run::session::Session;
-use crate::scene::StepPolicy;
 use crate::serve::command::{
     Command, Loaded, NewScene, ParamsReply, RecordTo, Reply, SceneInfo, SceneReply, SimClock,
 };
@@ -405,56 +404,6 @@ impl std::fmt::Debug for Sim {
     }
 }
 
-/// The step the running scene takes now: its file's policy until a PATCH
-/// changes the scheme, Δt, k or m (any of which moves ωΔt off it).
-fn live_policy(session: &Session) -> StepPolicy {
-    let w = &session.world;
-    let p = w.params();
-    StepPolicy::current(
-        &session.scene,
-        p.scheme,
-        p.dt,
-        w.omega_max(),
-        "changed live by PATCH",
-    )
-}
-
-impl Stats {
-    fn of(session: &mut Session, running: bool, pacing: Pacing) -> Self {
-        let step_policy = live_policy(session);
-        let w = &mut session.world;
-        let diag = w.diagnostics();
-        Stats {
-            scene_gen: session.scene_gen,
-            time: w.state.t,
-            steps: w.state.step,
-            steps_per_second: 0.0,
-            diag,
-            omega_max: w.omega_max(),
-            dt: w.params().dt,
-            dt_limit: w.dt_limit(),
-            step_policy,
-            stable: w.stable,
-            trip: w.trip.map(|t| t.to_string()),
-            running,
-            pacing,
-            real_time_factor: 0.0,
-            keeping_real_time: true,
-            uptime_s: 0.0,
-            frames_published: 0,
-            frames_missed: 0,
-            frame_late_max_s: 0.0,
-            frames_late: 0,
-            step_cost_s: 0.0,
-            flow_slices: 0,
-            flow_slice_cost_s: 0.0,
-            recording: None,
-            record_error: None,
-            record_stopped: None,
-        }
-    }
-}
-
 impl Sim {
     /// The thread's loop: every pending command first, then one chunk of
     /// steps or a due frame; waits for commands only when there is nothing
@@ -577,8 +526,8 @@ impl Sim {
             params: w.params(),
             omega_max: w.omega_max(),
             dt_limit: w.dt_limit(),
-            step_policy: live_policy(&self.session),
-            scene_policy: StepPolicy::of_scene(scene.dt, scene.scheme, w.omega_max()),
+            step_policy: super::command::live_policy(&self.session),
+            scene_policy: crate::scene::StepPolicy::of_scene(scene.dt, scene.scheme, w.omega_max()),
         }
     }
 
@@ -814,7 +763,7 @@ impl Sim {
             omega_max: w.omega_max(),
             dt: w.params().dt,
             dt_limit: w.dt_limit(),
-            step_policy: live_policy(&self.session),
+            step_policy: super::command::live_policy(&self.session),
             stable: w.stable,
             trip: w.trip.map(|t| t.to_string()),
             running: self.running,
