@@ -1,76 +1,338 @@
 //! Advection of the momentum: semi-Lagrangian or limited MacCormack.
+//!
+//! Both passes visit every node of the three components once, in z-slabs
+//! spread over `std::thread::scope` threads. Each node's result depends only
+//! on the field before the pass, never on a neighbour's new value, so the
+//! slab split (and the thread count) cannot change a bit of the result.
+//!
+//! Cost per free node and component: RK2 back-trace (6 trilinear samples;
+//! the velocity at the node itself is shared with the forward trace of the
+//! MacCormack pass, 3 more), the forward sample with its limiter bounds,
+//! and one sample of the forward result at the forward foot. The forward
+//! foot and the bounds are kept per node (`AdvRecord`) between the passes,
+//! in scratch owned by [`Fluid`], so nothing allocates.
 
-use rayon::prelude::*;
-
-use super::grid::{sample, sample_range, trace_back};
+use super::grid::{Grid, Lattice};
 use super::{Advection, Fluid};
+
+/// What the MacCormack correction needs of the forward pass at one node:
+/// the limiter bounds (smallest and largest of the 8 values the forward
+/// sample blended) and the foot of the forward characteristic, m.
+pub(super) type AdvRecord = [f64; 5];
+
+/// Number of threads the advection uses: rayon's (so `RAYON_NUM_THREADS`
+/// and an enclosing `ThreadPool::install` set it), at most one per z-layer.
+fn thread_count(layers: usize) -> usize {
+    rayon::current_num_threads().clamp(1, layers.max(1))
+}
+
+/// z-layers `[lo, hi)` of part `p` of `parts` (contiguous, in order).
+fn part(layers: usize, parts: usize, p: usize) -> (usize, usize) {
+    (layers * p / parts, layers * (p + 1) / parts)
+}
+
+/// The three components' samplers of one velocity field.
+#[derive(Clone, Copy)]
+struct Field<'a> {
+    lat: &'a [Lattice; 3],
+    vel: [&'a [f64]; 3],
+}
+
+impl Field<'_> {
+    #[inline(always)]
+    fn velocity(&self, x: [f64; 3]) -> [f64; 3] {
+        [
+            self.lat[0].sample(self.vel[0], x),
+            self.lat[1].sample(self.vel[1], x),
+            self.lat[2].sample(self.vel[2], x),
+        ]
+    }
+}
+
+#[inline(always)]
+fn axpy(x: [f64; 3], a: f64, u: [f64; 3]) -> [f64; 3] {
+    [x[0] + a * u[0], x[1] + a * u[1], x[2] + a * u[2]]
+}
+
+/// The forward pass over z-layers `k0..` of component `c`: `out` gets the
+/// semi-Lagrangian value `A(φⁿ)` at every node (fixed nodes keep theirs),
+/// `rec` (when given) the limiter bounds and the forward foot.
+#[allow(clippy::too_many_arguments)]
+fn forward_slab(
+    g: &Grid,
+    field: Field<'_>,
+    fixed: &[u8],
+    c: usize,
+    k0: usize,
+    dt: f64,
+    out: &mut [f64],
+    mut rec: Option<&mut [AdvRecord]>,
+) {
+    let d = g.dims[c];
+    let s = g.strides(c);
+    let lat = &field.lat[c];
+    let src = field.vel[c];
+    let base = k0 * s[2];
+    let layers = out.len() / s[2];
+    let [ox, oy, oz] = lat.node_origin(g);
+    for kl in 0..layers {
+        let z = oz + g.h * (k0 + kl) as f64;
+        for j in 0..d[1] {
+            let y = oy + g.h * j as f64;
+            let row = kl * s[2] + j * s[1];
+            for i in 0..d[0] {
+                let n = row + i;
+                let id = base + n;
+                if fixed[id] != 0 {
+                    out[n] = src[id];
+                    if let Some(r) = rec.as_deref_mut() {
+                        r[n] = [src[id], src[id], 0.0, 0.0, 0.0];
+                    }
+                    continue;
+                }
+                let x = [ox + g.h * i as f64, y, z];
+                // RK2 midpoint back-trace; u1 is shared with the forward trace.
+                let u1 = field.velocity(x);
+                let ub = field.velocity(axpy(x, -0.5 * dt, u1));
+                let xb = axpy(x, -dt, ub);
+                let (v, lo, hi) = lat.sample_range(src, xb);
+                out[n] = v;
+                if let Some(r) = rec.as_deref_mut() {
+                    let uf = field.velocity(axpy(x, 0.5 * dt, u1));
+                    let xf = axpy(x, dt, uf);
+                    r[n] = [lo, hi, xf[0], xf[1], xf[2]];
+                }
+            }
+        }
+    }
+}
+
+/// The MacCormack correction over the nodes of `vel` (a z-slab of
+/// component c starting at node `base`): `φⁿ⁺¹ = φ̂ + (φⁿ − φ̃)/2` clamped
+/// to the forward sample's bounds, with φ̃ the forward result `fwd` sampled
+/// at the forward foot. `vel` holds φⁿ on entry and φⁿ⁺¹ on return.
+fn correct_slab(lat: &Lattice, fixed: &[u8], fwd: &[f64], base: usize, vel: &mut [f64], rec: &[AdvRecord]) {
+    for (n, (u, r)) in vel.iter_mut().zip(rec).enumerate() {
+        let id = base + n;
+        if fixed[id] != 0 {
+            continue;
+        }
+        let back = lat.sample(fwd, [r[2], r[3], r[4]]);
+        let v = fwd[id] + 0.5 * (*u - back);
+        // `max`/`min` rather than `clamp`: no panic on odd bounds; a NaN
+        // stays NaN so the step reports it.
+        *u = if v.is_nan() { v } else { v.max(r[0]).min(r[1]) };
+    }
+}
 
 impl Fluid {
     pub(super) fn advect(&mut self, dt: f64) {
         let g = self.g;
         let mac = self.params.advection == Advection::MacCormack;
+        let lat = [Lattice::new(&g, 0), Lattice::new(&g, 1), Lattice::new(&g, 2)];
+        let threads = thread_count(g.n[2]);
+        let field = Field {
+            lat: &lat,
+            vel: [&self.vel[0], &self.vel[1], &self.vel[2]],
+        };
+        let fixed = &self.fixed;
+        // Forward pass, all three components in one parallel region: thread p
+        // takes part p of each component's z-layers.
+        {
+            let mut outs: [&mut [f64]; 3] = {
+                let [a, b, c] = &mut self.tmp;
+                [a, b, c]
+            };
+            let mut recs: [&mut [AdvRecord]; 3] = {
+                let [a, b, c] = &mut self.adv_rec;
+                [a, b, c]
+            };
+            std::thread::scope(|scope| {
+                for p in 0..threads {
+                    let mut mine: [(usize, &mut [f64], &mut [AdvRecord]); 3] = Default::default();
+                    for c in 0..3 {
+                        let layers = g.dims[c][2];
+                        let sz = g.strides(c)[2];
+                        let (k0, k1) = part(layers, threads, p);
+                        let (o, o_rest) = std::mem::take(&mut outs[c]).split_at_mut((k1 - k0) * sz);
+                        outs[c] = o_rest;
+                        let r_len = if mac { (k1 - k0) * sz } else { 0 };
+                        let (r, r_rest) = std::mem::take(&mut recs[c]).split_at_mut(r_len);
+                        recs[c] = r_rest;
+                        mine[c] = (k0, o, r);
+                    }
+                    let work = move || {
+                        for (c, (k0, o, r)) in mine.into_iter().enumerate() {
+                            let rec = if mac { Some(r) } else { None };
+                            forward_slab(&g, field, &fixed[c], c, k0, dt, o, rec);
+                        }
+                    };
+                    if p + 1 == threads {
+                        work();
+                    } else {
+                        scope.spawn(work);
+                    }
+                }
+            });
+        }
+        if !mac {
+            std::mem::swap(&mut self.vel, &mut self.tmp);
+            return;
+        }
+        // Correction pass, in place on the old field: each node reads only
+        // its own old value, the forward field and its own record.
+        let fwd = [&self.tmp[0][..], &self.tmp[1][..], &self.tmp[2][..]];
+        let recs = [&self.adv_rec[0][..], &self.adv_rec[1][..], &self.adv_rec[2][..]];
+        let mut vels: [&mut [f64]; 3] = {
+            let [a, b, c] = &mut self.vel;
+            [a, b, c]
+        };
+        std::thread::scope(|scope| {
+            for p in 0..threads {
+                let mut mine: [(usize, &mut [f64]); 3] = Default::default();
+                for c in 0..3 {
+                    let sz = g.strides(c)[2];
+                    let (k0, k1) = part(g.dims[c][2], threads, p);
+                    let (v, rest) = std::mem::take(&mut vels[c]).split_at_mut((k1 - k0) * sz);
+                    vels[c] = rest;
+                    mine[c] = (k0 * sz, v);
+                }
+                let lat = &lat;
+                let work = move || {
+                    for (c, (base, v)) in mine.into_iter().enumerate() {
+                        let rec = &recs[c][base..base + v.len()];
+                        correct_slab(&lat[c], &fixed[c], fwd[c], base, v, rec);
+                    }
+                };
+                if p + 1 == threads {
+                    work();
+                } else {
+                    scope.spawn(work);
+                }
+            }
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::grid::{sample, stencil, velocity_at};
+    use super::super::{Boundary, FluidParams};
+    use super::*;
+
+    /// The straightforward reference: RK2 back-trace and trilinear samples
+    /// through the generic `grid::sample`, one node at a time.
+    fn reference(fluid: &Fluid, dt: f64) -> [Vec<f64>; 3] {
+        let g = fluid.g;
+        let vel = &fluid.vel;
+        let trace = |x: [f64; 3], dt: f64| {
+            let u1 = velocity_at(&g, vel, x);
+            let u2 = velocity_at(&g, vel, axpy(x, -0.5 * dt, u1));
+            axpy(x, -dt, u2)
+        };
+        let mut out: [Vec<f64>; 3] = Default::default();
         for c in 0..3 {
             let d = g.dims[c];
             let s = g.strides(c);
-            let len = g.len(c);
-            let src = &self.vel;
-            let fixed = &self.fixed[c];
-            // Forward semi-Lagrangian step φ̂ = A(φⁿ), with the limiter bounds.
-            let lo = &mut self.adv_lo[..len];
-            let hi = &mut self.adv_hi[..len];
-            self.tmp[c]
-                .par_chunks_mut(s[2])
-                .zip(lo.par_chunks_mut(s[2]).zip(hi.par_chunks_mut(s[2])))
-                .enumerate()
-                .for_each(|(k, (slab, (lo, hi)))| {
-                    for j in 0..d[1] {
-                        for i in 0..d[0] {
-                            let n = i + j * s[1];
-                            let id = n + k * s[2];
-                            if fixed[id] != 0 {
-                                slab[n] = src[c][id];
-                                lo[n] = src[c][id];
-                                hi[n] = src[c][id];
-                                continue;
-                            }
-                            let xb = trace_back(&g, src, g.node_pos(c, [i, j, k]), dt);
-                            let (v, l, h) = sample_range(&g, &src[c], c, xb);
-                            slab[n] = v;
-                            lo[n] = l;
-                            hi[n] = h;
+            let mut fwd = vec![0.0; g.len(c)];
+            let mut bounds = vec![(0.0, 0.0); g.len(c)];
+            for k in 0..d[2] {
+                for j in 0..d[1] {
+                    for i in 0..d[0] {
+                        let id = i + j * s[1] + k * s[2];
+                        if fluid.fixed[c][id] != 0 {
+                            fwd[id] = vel[c][id];
+                            continue;
                         }
+                        let xb = trace(g.node_pos(c, [i, j, k]), dt);
+                        let (v8, _) = stencil(&g, &vel[c], c, xb);
+                        let lo = v8.iter().copied().fold(f64::INFINITY, f64::min);
+                        let hi = v8.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                        fwd[id] = sample(&g, &vel[c], c, xb);
+                        bounds[id] = (lo, hi);
                     }
-                });
-            if !mac {
-                continue;
+                }
             }
-            // Backward step φ̃ = A⁻¹(φ̂) (trace forward in the same velocity
-            // field), then φⁿ⁺¹ = φ̂ + (φⁿ − φ̃)/2 clamped to [lo, hi].
-            let fwd = &self.tmp[c];
-            let (lo, hi) = (&self.adv_lo[..len], &self.adv_hi[..len]);
-            self.adv_out[..len]
-                .par_chunks_mut(s[2])
-                .enumerate()
-                .for_each(|(k, slab)| {
-                    for j in 0..d[1] {
-                        for i in 0..d[0] {
-                            let n = i + j * s[1];
-                            let id = n + k * s[2];
-                            if fixed[id] != 0 {
-                                slab[n] = src[c][id];
-                                continue;
-                            }
-                            let xf = trace_back(&g, src, g.node_pos(c, [i, j, k]), -dt);
-                            let back = sample(&g, fwd, c, xf);
-                            let v = fwd[id] + 0.5 * (src[c][id] - back);
-                            // `max`/`min` rather than `clamp`: no panic on odd
-                            // bounds; a NaN stays NaN so the step reports it.
-                            slab[n] = if v.is_nan() { v } else { v.max(lo[id]).min(hi[id]) };
+            let mut res = vel[c].clone();
+            for k in 0..d[2] {
+                for j in 0..d[1] {
+                    for i in 0..d[0] {
+                        let id = i + j * s[1] + k * s[2];
+                        if fluid.fixed[c][id] != 0 {
+                            continue;
                         }
+                        let xf = trace(g.node_pos(c, [i, j, k]), -dt);
+                        let v = fwd[id] + 0.5 * (vel[c][id] - sample(&g, &fwd, c, xf));
+                        res[id] = v.max(bounds[id].0).min(bounds[id].1);
                     }
-                });
-            self.tmp[c].copy_from_slice(&self.adv_out[..len]);
+                }
+            }
+            out[c] = res;
         }
-        std::mem::swap(&mut self.vel, &mut self.tmp);
+        out
+    }
+
+    fn swirl(cells: [usize; 3]) -> Fluid {
+        let mut fluid = Fluid::new(FluidParams {
+            cells,
+            cell_size: 0.1,
+            origin: [-0.3, -0.2, -0.4],
+            faces: [
+                Boundary::Wall,
+                Boundary::Slip,
+                Boundary::Slip,
+                Boundary::Wall,
+                Boundary::Inflow([0.1, 0.0, 1.0]),
+                Boundary::Outflow,
+            ],
+            ..FluidParams::default()
+        })
+        .unwrap();
+        fluid.set_velocity(|c, x| match c {
+            0 => (3.0 * x[1]).sin() + 0.3 * x[2],
+            1 => (2.0 * x[2]).cos() - 0.5 * x[0] * x[0],
+            _ => 1.0 + 0.4 * (4.0 * x[0]).sin() * x[1],
+        });
+        fluid.apply_boundary_values();
+        fluid
+    }
+
+    /// The slab-parallel passes compute the textbook MacCormack step: the
+    /// same values as the node-by-node reference (to rounding: the fast
+    /// sampler scales by 1/h instead of dividing).
+    #[test]
+    fn fast_advection_matches_the_reference() {
+        let mut fluid = swirl([7, 5, 9]);
+        let dt = 0.08;
+        let want = reference(&fluid, dt);
+        fluid.advect(dt);
+        for c in 0..3 {
+            let err = fluid.vel[c]
+                .iter()
+                .zip(&want[c])
+                .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+            assert!(err < 1e-12, "component {c}: max difference {err:e}");
+        }
+    }
+
+    /// One and two threads (and more threads than z-layers) give the same bits.
+    #[test]
+    fn advection_does_not_depend_on_the_thread_count() {
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                let mut fluid = swirl([6, 5, 3]);
+                for _ in 0..3 {
+                    fluid.advect(0.05);
+                }
+                fluid.vel.clone()
+            })
+        };
+        let one = run(1);
+        assert_eq!(one, run(2));
+        assert_eq!(one, run(5));
     }
 }

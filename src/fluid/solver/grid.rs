@@ -58,6 +58,92 @@ impl Grid {
     }
 }
 
+/// Trilinear sampling of one velocity component with everything that does
+/// not depend on the point precomputed (the advection's inner loop): scaled
+/// origin, clamp limits and the strides to the 8 stencil nodes. Same
+/// clamping as [`stencil`]: points outside the box take the nearest
+/// boundary value, an axis with a single node is constant along it, and a
+/// NaN coordinate gives a NaN sample (never an index out of range).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Lattice {
+    inv_h: f64,
+    /// Offset of the component's nodes from the cell corners, in cells.
+    off: [f64; 3],
+    /// Node coordinate of the box origin, negated: `origin / h + off`.
+    shift: [f64; 3],
+    /// Largest node coordinate, `m − 1`, per axis.
+    top: [f64; 3],
+    /// Largest lower stencil index, `max(m − 2, 0)`, per axis.
+    base_max: [f64; 3],
+    stride: [usize; 3],
+    /// Offset from a lower to an upper stencil node (0 on a single-node axis).
+    step: [usize; 3],
+}
+
+impl Lattice {
+    pub(super) fn new(g: &Grid, c: usize) -> Self {
+        let s = g.strides(c);
+        let mut lat = Self {
+            inv_h: 1.0 / g.h,
+            off: [0.5; 3],
+            shift: [0.0; 3],
+            top: [0.0; 3],
+            base_max: [0.0; 3],
+            stride: s,
+            step: [0; 3],
+        };
+        lat.off[c] = 0.0;
+        for d in 0..3 {
+            let m = g.dims[c][d];
+            lat.shift[d] = g.origin[d] / g.h + lat.off[d];
+            lat.top[d] = (m - 1) as f64;
+            lat.base_max[d] = m.saturating_sub(2) as f64;
+            lat.step[d] = if m > 1 { s[d] } else { 0 };
+        }
+        lat
+    }
+
+    /// Position of the component's node (0, 0, 0), m.
+    pub(super) fn node_origin(&self, g: &Grid) -> [f64; 3] {
+        [0, 1, 2].map(|d| g.origin[d] + g.h * self.off[d])
+    }
+
+    /// The 8 stencil values around `x` (x fastest, then y, then z) and the
+    /// blend weights along each axis.
+    #[inline(always)]
+    fn stencil(&self, data: &[f64], x: [f64; 3]) -> ([f64; 8], [f64; 3]) {
+        let mut base = 0;
+        let mut t = [0.0; 3];
+        for d in 0..3 {
+            let q = (x[d] * self.inv_h - self.shift[d]).clamp(0.0, self.top[d]);
+            let f = q.floor().min(self.base_max[d]);
+            base += f as usize * self.stride[d];
+            t[d] = q - f;
+        }
+        let [a, b, c] = self.step;
+        // One range check for the whole stencil.
+        let w = &data[base..=base + a + b + c];
+        let v = [w[0], w[a], w[b], w[a + b], w[c], w[a + c], w[b + c], w[a + b + c]];
+        (v, t)
+    }
+
+    #[inline(always)]
+    pub(super) fn sample(&self, data: &[f64], x: [f64; 3]) -> f64 {
+        let (v, t) = self.stencil(data, x);
+        blend(&v, &t)
+    }
+
+    /// As [`Lattice::sample`], also returning the smallest and largest of
+    /// the 8 values blended (the MacCormack limiter's bounds).
+    #[inline(always)]
+    pub(super) fn sample_range(&self, data: &[f64], x: [f64; 3]) -> (f64, f64, f64) {
+        let (v, t) = self.stencil(data, x);
+        let lo = v.iter().fold(f64::INFINITY, |m, &x| m.min(x));
+        let hi = v.iter().fold(f64::NEG_INFINITY, |m, &x| m.max(x));
+        (blend(&v, &t), lo, hi)
+    }
+}
+
 /// The 8 node values a trilinear sample of component `c` at `x` blends
 /// (x fastest, then y, then z) and the weights along each axis, clamped to
 /// the component's nodes (points outside the box take the nearest boundary
@@ -110,28 +196,6 @@ pub(super) fn blend(v: &[f64; 8], t: &[f64; 3]) -> f64 {
 pub(super) fn sample(g: &Grid, data: &[f64], c: usize, x: [f64; 3]) -> f64 {
     let (v, t) = stencil(g, data, c, x);
     blend(&v, &t)
-}
-
-/// As [`sample`], also returning the smallest and largest of the 8 node
-/// values the trilinear sample blends (the MacCormack limiter's bounds).
-pub(super) fn sample_range(g: &Grid, data: &[f64], c: usize, x: [f64; 3]) -> (f64, f64, f64) {
-    let (v, t) = stencil(g, data, c, x);
-    let lo = v.iter().fold(f64::INFINITY, |m, &x| m.min(x));
-    let hi = v.iter().fold(f64::NEG_INFINITY, |m, &x| m.max(x));
-    (blend(&v, &t), lo, hi)
-}
-
-/// Foot of the characteristic through `x` after `dt` back in time (RK2
-/// midpoint) in the velocity field `vel`; a negative `dt` traces forward.
-pub(super) fn trace_back(g: &Grid, vel: &[Vec<f64>; 3], x: [f64; 3], dt: f64) -> [f64; 3] {
-    let u1 = velocity_at(g, vel, x);
-    let xm = [
-        x[0] - 0.5 * dt * u1[0],
-        x[1] - 0.5 * dt * u1[1],
-        x[2] - 0.5 * dt * u1[2],
-    ];
-    let u2 = velocity_at(g, vel, xm);
-    [x[0] - dt * u2[0], x[1] - dt * u2[1], x[2] - dt * u2[2]]
 }
 
 pub(super) fn velocity_at(g: &Grid, vel: &[Vec<f64>; 3], x: [f64; 3]) -> [f64; 3] {

@@ -73,11 +73,9 @@ pub struct Fluid {
     vel: [Vec<f64>; 3],
     /// Advection target, swapped with `vel`.
     tmp: [Vec<f64>; 3],
-    /// MacCormack scratch of one component: limiter bounds and the
-    /// corrected values.
-    adv_lo: Vec<f64>,
-    adv_hi: Vec<f64>,
-    adv_out: Vec<f64>,
+    /// MacCormack scratch per component and node: limiter bounds and the
+    /// forward foot (`advect::AdvRecord`).
+    adv_rec: [Vec<advect::AdvRecord>; 3],
     /// 1 where the component's node holds a boundary value.
     fixed: [Vec<u8>; 3],
     /// Per component and axis: ghost coefficients (lo, hi).
@@ -199,9 +197,13 @@ impl Fluid {
             g,
             vel: [vec![u0[0]; lens[0]], vec![u0[1]; lens[1]], vec![u0[2]; lens[2]]],
             tmp: [vec![0.0; lens[0]], vec![0.0; lens[1]], vec![0.0; lens[2]]],
-            adv_lo: vec![0.0; max_len],
-            adv_hi: vec![0.0; max_len],
-            adv_out: vec![0.0; max_len],
+            adv_rec: lens.map(|l| {
+                if params.advection == Advection::MacCormack {
+                    vec![[0.0; 5]; l]
+                } else {
+                    Vec::new()
+                }
+            }),
             fixed,
             ghost,
             visc_m,
