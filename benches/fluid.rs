@@ -5,17 +5,22 @@
 //! after warm-up, median wall time, with the transform pressure solve
 //! (`fft`, the default) and the CG reference (`pcg`) side by side, split
 //! into advection, viscosity, exchange and pressure; the fabric sub-step count is that of the
-//! cross parachute (k = 5000, m = 0.1, RK4 at ωΔt = 0.1) inside one fluid
+//! cross parachute as shipped (fabric step by tolerance) inside one fluid
 //! step at that grid's CFL step. Then the wall time of one simulated second
 //! of `scenes/parachute_cross.json` (coupled, as `drape run` steps it;
 //! `DRAPE_BENCH_CHUTE_S=0.2` shortens it and extrapolates), once per pressure
-//! solver, with the coupling's own split of the wall time.
+//! solver, with the coupling's own split of the wall time: the reference
+//! (`pcg`, fabric RK4 at the paper's ωΔt = 0.1), the transform solve with
+//! that sub-step policy, and the scene as shipped (transform solve, fabric
+//! step chosen by tolerance).
 //! Run: `cargo bench --bench fluid`; `DRAPE_BENCH_SIZES=32,64` limits the sizes.
 
 use drape::fluid::canopy::CrossCanopy;
 use drape::fluid::ib::{IbCoupler, IbParams, Surface, lumped_areas};
 use drape::fluid::{Fluid, FluidParams, PressureSolver};
 use drape::run::session::Session;
+use drape::scene::DtChoice;
+use drape::sim::integrate::Scheme;
 use std::time::Instant;
 
 fn main() {
@@ -39,8 +44,17 @@ fn main() {
     // Fabric Δt of the cross parachute scene (from ω_max, the scene's RK4 ωΔt).
     let scene_path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/parachute_cross.json");
     let scene = drape::scene::load(&scene_path).expect("parachute_cross scene");
-    let fabric_dt = Session::new(scene.clone()).world.params().dt;
-    println!("fabric dt {fabric_dt:.4e} s (cross parachute, RK4, ωΔt = 0.1)");
+    // The paper's sub-step policy (RK4 at ωΔt = 0.1), the reference of issue 14.
+    let mut paper = scene.clone();
+    paper.scheme = Scheme::Rk4;
+    paper.dt = DtChoice::Auto { omega_dt: 0.1 };
+    let paper_dt = Session::new(paper.clone()).world.params().dt;
+    let shipped = Session::new(scene.clone()).world.params();
+    let fabric_dt = shipped.dt;
+    println!(
+        "fabric dt {fabric_dt:.4e} s (cross parachute as shipped, {:?}); the paper's RK4 at ωΔt = 0.1: {paper_dt:.4e} s",
+        shipped.scheme
+    );
     println!(
         "cells | solver | h (m) | ms/step fluid | ms advection | ms viscosity | ms pressure | ms exchange | pressure CG iters | viscous CG iters | fabric sub-steps | fluid step pcg/fft"
     );
@@ -132,8 +146,13 @@ fn main() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(1.0);
     let mut pcg_wall = 0.0;
-    for (name, solver) in [("pcg", PressureSolver::Pcg), ("fft", PressureSolver::Fft)] {
-        let mut sc = scene.clone();
+    let runs = [
+        ("pcg, RK4 ωΔt 0.1", PressureSolver::Pcg, &paper),
+        ("fft, RK4 ωΔt 0.1", PressureSolver::Fft, &paper),
+        ("fft, as shipped", PressureSolver::Fft, &scene),
+    ];
+    for (name, solver, base) in runs {
+        let mut sc = base.clone();
         if let Some(f) = sc.fluid.as_mut() {
             f.params.pressure_solver = solver;
         }
@@ -148,7 +167,7 @@ fn main() {
             pcg_wall = wall / s.world.state.t;
         }
         println!(
-            "parachute_cross {name} ({:?} cells, {} m/s): {:.3} s simulated in {:.1} s wall = {:.1} s wall per simulated s (pcg/this {:.2}); {} fluid steps, {} fabric steps ({:.1} per fluid step); split s: advection {:.2}, viscosity {:.2}, pressure {:.2}, exchange {:.2}, fabric sub-steps {:.2}; stable {}",
+            "parachute_cross [{name}] ({:?} cells, {} m/s): {:.3} s simulated in {:.1} s wall = {:.1} s wall per simulated s (pcg/this {:.2}); {} fluid steps, {} fabric steps ({:.1} per fluid step); split s: advection {:.2}, viscosity {:.2}, pressure {:.2}, exchange {:.2}, fabric sub-steps {:.2}; stable {}",
             cp.fluid.cells(),
             cp.stream_speed(),
             s.world.state.t,

@@ -148,6 +148,18 @@ struct FluidReport {
     momentum_balance_rel: f64,
     fluid_wall_s: f64,
     frame_velocity: [f64; 3],
+    /// Where the wall time went, s (summed over the run): advection (with
+    /// the old pressure gradient), implicit viscosity, pressure solves,
+    /// the immersed-boundary exchange, and the fabric sub-steps between
+    /// fluid steps.
+    advection_wall_s: f64,
+    viscosity_wall_s: f64,
+    pressure_wall_s: f64,
+    exchange_wall_s: f64,
+    fabric_wall_s: f64,
+    /// Fabric sub-steps taken while coupled, and viscous CG iterations.
+    fabric_steps: u64,
+    viscous_iters: u64,
 }
 
 /// The Young's modulus measurement (scenes with an edge force).
@@ -233,6 +245,13 @@ impl FluidReport {
             },
             fluid_wall_s: t.fluid_wall_s,
             frame_velocity: cp.frame_velocity,
+            advection_wall_s: t.advection_wall_s,
+            viscosity_wall_s: t.viscosity_wall_s,
+            pressure_wall_s: t.pressure_wall_s,
+            exchange_wall_s: t.exchange_wall_s,
+            fabric_wall_s: t.fabric_wall_s,
+            fabric_steps: t.fabric_steps,
+            viscous_iters: t.viscous_iters,
         }
     }
 }
@@ -359,14 +378,19 @@ fn print_text(session: &Session, s: &RunSummary, youngs: Option<&YoungsModulus>)
     if let Some(cp) = &session.coupling {
         let t = &cp.totals;
         println!(
-            "  fluid {:?} cells of {} m: {} steps of {:.4e} s ({} fabric sub-steps), max |div u| {:.3e} 1/s, {:.1} s wall",
+            "  fluid {:?} cells of {} m: {} steps of {:.4e} s ({} fabric sub-steps), max |div u| {:.3e} 1/s, {:.1} s wall (advection {:.1}, viscosity {:.1}, pressure {:.1}, exchange {:.1}; fabric {:.1})",
             cp.fluid.cells(),
             cp.fluid.cell_size(),
             t.fluid_steps,
             cp.last.dt_fluid,
             cp.last.substeps,
             t.max_div_after,
-            t.fluid_wall_s
+            t.fluid_wall_s,
+            t.advection_wall_s,
+            t.viscosity_wall_s,
+            t.pressure_wall_s,
+            t.exchange_wall_s,
+            t.fabric_wall_s
         );
     }
     println!("  {:.3e} spring evaluations/s", evals_per_s(session, s));

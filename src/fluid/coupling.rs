@@ -125,6 +125,11 @@ pub struct CouplingTotals {
     pub unconverged: u64,
     /// Pressure CG iterations, summed.
     pub pressure_iters: u64,
+    /// Implicit-viscosity CG iterations (three components), summed.
+    pub viscous_iters: u64,
+    /// Fabric sub-steps taken while coupled (calls of
+    /// [`Coupling::fabric_step_done`]).
+    pub fabric_steps: u64,
     /// Wall time spent in the fluid and the exchange, s.
     pub fluid_wall_s: f64,
     /// The split of the wall time, summed over the steps
@@ -231,6 +236,7 @@ impl Coupling {
     /// fabric's loss is the fluid's gain (booked in the step report).
     pub fn fabric_step_done(&mut self, world: &mut World) -> bool {
         self.sub_left = self.sub_left.saturating_sub(1);
+        self.totals.fabric_steps += 1;
         if self.spec.added_mass == 0.0 {
             return false;
         }
@@ -323,9 +329,10 @@ impl Coupling {
             ..Default::default()
         };
         // dt_f > 0 and finite (Δt is validated), so these cannot fail.
-        let Ok(_viscous) = self.fluid.advance_momentum(dt_f) else {
+        let Ok(viscous) = self.fluid.advance_momentum(dt_f) else {
             return self.stop(world);
         };
+        self.totals.viscous_iters += viscous as u64;
         [rep.advection_wall_s, rep.viscosity_wall_s] = self.fluid.momentum_wall_s();
         if self.spec.added_mass > 0.0 {
             self.spread_bank(world, &mut rep);

@@ -216,6 +216,52 @@ fn step_n_interleaves_fluid_steps_and_reset_restarts_the_flow() {
     assert!(Session::new(drum).coupling.is_none());
 }
 
+/// `drape run --json` on a fluid scene splits the wall time into the
+/// stages of the coupled step and counts the fabric sub-steps.
+#[test]
+fn run_json_reports_the_coupled_step_profile() {
+    let d = std::env::temp_dir().join(format!("drape-profile-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    let p = d.join("small_cross.json");
+    std::fs::write(&p, small_cross(r#", "substeps": 5"#)).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_drape"))
+        .arg("run")
+        .arg(&p)
+        .args(["--steps", "23", "--json"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let f = &v["fluid"];
+    assert_eq!(f["fluid_steps"], 5, "{f}");
+    assert_eq!(f["fabric_steps"], 23, "{f}");
+    let part = |k: &str| {
+        let x = f[k].as_f64().unwrap_or_else(|| panic!("{k} missing in {f}"));
+        assert!(x >= 0.0, "{k} = {x}");
+        x
+    };
+    let stages = [
+        "advection_wall_s",
+        "viscosity_wall_s",
+        "pressure_wall_s",
+        "exchange_wall_s",
+    ];
+    let fluid_parts: f64 = stages.iter().map(|k| part(k)).sum();
+    assert!(
+        part("advection_wall_s") > 0.0 && part("pressure_wall_s") > 0.0,
+        "{f}"
+    );
+    // The stages are parts of the fluid's wall time, and with the fabric
+    // parts of the run's.
+    assert!(fluid_parts <= part("fluid_wall_s") * (1.0 + 1e-9) + 1e-9, "{f}");
+    let wall = v["wall_s"].as_f64().unwrap();
+    assert!(
+        fluid_parts + part("fabric_wall_s") <= wall * (1.0 + 1e-9) + 1e-9,
+        "{f}"
+    );
+    assert!(f["viscous_iters"].as_u64().is_some(), "{f}");
+}
+
 /// Bad fluid blocks and canopy meshes name the field and the reason.
 #[test]
 fn bad_fluid_and_canopy_fields_are_named() {
