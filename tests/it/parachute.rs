@@ -667,7 +667,13 @@ fn cheap_cross(m_shipped: f64, added_mass: f64) -> serde_json::Value {
 fn a_light_cross_inflates_with_added_mass_and_collapses_without() {
     let mut plateaus = [0.0; 2];
     for (k, added) in [0.0, 2.0].into_iter().enumerate() {
-        let sc = parse(&cheap_cross(1e-4, added).to_string()).unwrap();
+        // The added-mass correction acts once per fabric sub-step, so it
+        // keeps the light scene's policy (RK4 at the paper's ωΔt = 0.1,
+        // scenes/parachute_cross_light.json); at the shipped cross's
+        // ωΔt = 0.561 the plateau came out 1.18× the folded area.
+        let mut json = cheap_cross(1e-4, added);
+        json["integrator"] = serde_json::json!({"scheme": "rk4", "dt": "auto"});
+        let sc = parse(&json.to_string()).unwrap();
         assert_eq!(sc.fluid.as_ref().unwrap().added_mass, added);
         let mut s = Session::new(sc);
         let folded = s.chute_diag().unwrap().projected_area;

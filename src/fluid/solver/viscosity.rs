@@ -87,13 +87,28 @@ pub(super) fn apply_visc(
     let d = g.dims[c];
     let s = g.strides(c);
     out.par_chunks_mut(s[2]).enumerate().for_each(|(k, slab)| {
+        let inner_k = k > 0 && k + 1 < d[2];
         for j in 0..d[1] {
+            let inner_jk = inner_k && j > 0 && j + 1 < d[1];
             for i in 0..d[0] {
                 let n = i + j * s[1];
                 let id = n + k * s[2];
                 let xi = x[id];
                 if fixed[id] != 0 {
                     slab[n] = xi;
+                    continue;
+                }
+                if inner_jk && i > 0 && i + 1 < d[0] {
+                    // Interior node: all six neighbours are nodes (the same
+                    // sum as the general branch below, in the same order).
+                    let mut sum = 0.0;
+                    sum += x[id - 1] - xi;
+                    sum += x[id + 1] - xi;
+                    sum += x[id - s[1]] - xi;
+                    sum += x[id + s[1]] - xi;
+                    sum += x[id - s[2]] - xi;
+                    sum += x[id + s[2]] - xi;
+                    slab[n] = xi - coef * sum;
                     continue;
                 }
                 let ix = [i, j, k];
