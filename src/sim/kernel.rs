@@ -19,7 +19,9 @@
 //! positions loaded as (x, y, z, 0) with masked loads, transposed for q = |d|²,
 //! then l0 / sqrt(q) with the scalar loop's operations in the same order, so
 //! the lanes give the scalar loop's bits and results do not depend on the CPU
-//! (test `avx512_loop_is_bitwise_the_scalar_loop`). Forces are summed in a
+//! (test `lane_loops_are_bitwise_the_scalar_loop`); CPUs with AVX2 and no
+//! AVX-512 run the same loop with plain 128-bit + scalar loads and stores
+//! (`DRAPE_KERNEL=avx2` forces it). Forces are summed in a
 //! per-thread (x, y, z, 0) accumulator, so every scatter is one full-width add
 //! that store-forwards, and a branch-free epilogue scales by 1/m. Elsewhere,
 //! and for the other spring laws, a scalar loop runs. `DRAPE_KERNEL=baseline`
