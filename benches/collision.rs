@@ -7,9 +7,16 @@
 //!   collision block steps through `Session::step_n` at the cost of the bare
 //!   stepper: collision off pays nothing.
 //!
+//! - `scene_plain/NAME` vs `scene_self/NAME` vs `scene_self_rebuild/NAME`:
+//!   one `Session::step_n(1)` of the shipped fold, sphere_drape and
+//!   tablecloth scenes, 0.5 s into the run (folded, in contact), without
+//!   self-collision, with it (candidate list kept across steps), and with the
+//!   list rebuilt every step; the ratios self / plain are printed.
+//!
 //! `cargo bench --bench collision` (add `-- --quick` for a short run).
 
 use std::path::Path;
+use std::time::Instant;
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 
@@ -86,5 +93,78 @@ fn bench(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench);
+fn shipped(name: &str) -> scene::Scene {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("scenes")
+        .join(format!("{name}.json"));
+    scene::load(&path).expect("shipped scene")
+}
+
+/// Mean wall time of one step over `steps` steps, s.
+fn time_steps(s: &mut Session, steps: u64) -> f64 {
+    let t0 = Instant::now();
+    s.step_n(steps);
+    t0.elapsed().as_secs_f64() / steps as f64
+}
+
+fn bench_scenes(c: &mut Criterion) {
+    let mut g = c.benchmark_group("collision");
+    g.sample_size(10);
+    g.measurement_time(std::time::Duration::from_secs(3));
+    g.warm_up_time(std::time::Duration::from_millis(500));
+    for name in ["fold", "sphere_drape", "tablecloth"] {
+        // All three start from the state 0.5 s in, reached with
+        // self-collision on, so the same folded cloth is timed each way.
+        let mut base = Session::new(shipped(name));
+        let warm = (0.5 / base.world.params().dt).round() as u64;
+        base.step_n(warm);
+        let variant = |self_on: bool, rebuild: bool| {
+            let mut sc = shipped(name);
+            if !self_on {
+                sc.collision.as_mut().expect("collision block").self_collision = None;
+            }
+            let mut s = Session::new(sc);
+            s.world.state = base.world.state.clone();
+            s.stepper.integrator.invalidate();
+            if let Some(col) = &mut s.collider {
+                col.set_self_rebuild_every_step(rebuild);
+            }
+            s
+        };
+        let mut plain = variant(false, false);
+        let mut kept = variant(true, false);
+        let mut rebuild = variant(true, true);
+        // A quick ratio in one sitting, alternating, besides criterion's rows.
+        let (rounds, per_round) = (3, 200);
+        let (mut tp, mut tk, mut tr) = (f64::INFINITY, f64::INFINITY, f64::INFINITY);
+        for _ in 0..rounds {
+            tp = tp.min(time_steps(&mut plain, per_round));
+            tk = tk.min(time_steps(&mut kept, per_round));
+            tr = tr.min(time_steps(&mut rebuild, per_round));
+        }
+        eprintln!(
+            "{name}: step {:.1} µs plain, {:.1} µs with self-collision ({:.2}× plain, list built {} times in {} steps), \
+             {:.1} µs rebuilding every step ({:.2}× plain)",
+            1e6 * tp,
+            1e6 * tk,
+            tk / tp,
+            kept.collider.as_ref().map_or(0, |c| c.self_rebuilds()),
+            rounds * per_round,
+            1e6 * tr,
+            tr / tp
+        );
+        g.bench_function(BenchmarkId::new("scene_plain", name), |b| {
+            b.iter(|| plain.step_n(1))
+        });
+        g.bench_function(BenchmarkId::new("scene_self", name), |b| {
+            b.iter(|| kept.step_n(1))
+        });
+        g.bench_function(BenchmarkId::new("scene_self_rebuild", name), |b| {
+            b.iter(|| rebuild.step_n(1))
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench, bench_scenes);
 criterion_main!(benches);

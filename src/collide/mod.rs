@@ -11,10 +11,12 @@
 //! reflected with `restitution` (0 = inelastic) and its tangential velocity
 //! reduced by Coulomb friction, |Δv_t| ≤ μ |Δv_n|.
 //!
-//! Self-collision (`"self_collision": true`): every step the swept boxes of
-//! triangles and edges (start-of-step to end-of-step positions, inflated by
-//! the cloth thickness h) are hashed into cells by counting sort; candidate
-//! vertex–triangle and edge–edge pairs are then checked
+//! Self-collision (`"self_collision": true`): candidate vertex–triangle and
+//! edge–edge pairs come from a list kept across steps (`broad`: found by a
+//! spatial hash of the vertices' swept boxes inflated by a margin, rebuilt
+//! only when a vertex leaves its margin); each step keeps the listed pairs
+//! whose swept boxes (start-of-step to end-of-step positions, inflated by the
+//! cloth thickness h) overlap, and checks them
 //! 1. continuously: the step's motion is linear in time, the coplanarity
 //!    condition is a cubic in t, and a root where the vertex lies in the
 //!    triangle (the edges touch) is a crossing; the pair is put back on the
@@ -27,6 +29,7 @@
 //! Cost: O(n N) as in the paper (N primitives, n per hash cell). All buffers
 //! belong to the `Collider`; after the first steps nothing allocates.
 
+mod broad;
 mod hash;
 mod narrow;
 mod obstacle;
@@ -89,6 +92,20 @@ impl Collider {
     /// Whether the cloth is checked against itself.
     pub fn self_collision(&self) -> bool {
         self.self_collider.is_some()
+    }
+
+    /// Rebuild the self-collision candidate list every step instead of keeping
+    /// it across steps (for benchmarks comparing the two; same contacts).
+    pub fn set_self_rebuild_every_step(&mut self, on: bool) {
+        if let Some(sc) = &mut self.self_collider {
+            sc.rebuild_every_step = on;
+        }
+    }
+
+    /// Times the self-collision candidate list was built since the collider
+    /// was made.
+    pub fn self_rebuilds(&self) -> u64 {
+        self.self_collider.as_ref().map_or(0, SelfCollider::rebuilds)
     }
 
     /// Candidate pairs (vertex–triangle, edge–edge) of the last self-collision

@@ -1,9 +1,10 @@
-//! Cloth self-collision: swept boxes hashed every step, candidate pairs
-//! filtered by distance, continuous check and proximity resolved by a few
-//! Gauss–Seidel sweeps.
+//! Cloth self-collision: candidate pairs kept across steps (`broad`), cut
+//! each step by the swept boxes and then by distance, continuous check and
+//! proximity resolved by a few Gauss–Seidel sweeps.
 
 use super::SelfCollisionSpec;
-use super::hash::{Aabb, SpatialHash};
+use super::broad::{Candidates, Prims};
+use super::hash::Aabb;
 use super::narrow::{
     ccd_edge_edge, ccd_vertex_triangle, closest_on_triangle, closest_segments, resolve_pair,
 };
@@ -36,10 +37,12 @@ pub(crate) struct SelfCollider {
     /// The step `x_prev` belongs to; a mismatch (reset, reload) skips the
     /// continuous check once.
     prev_step: Option<u64>,
-    tri_boxes: Vec<Aabb>,
-    edge_boxes: Vec<Aabb>,
-    tri_hash: SpatialHash,
-    edge_hash: SpatialHash,
+    /// Per vertex: the box swept this step (start to end).
+    vbox: Vec<Aabb>,
+    /// Candidate pairs kept across steps (see `broad`).
+    list: Candidates,
+    /// Rebuild `list` every step (benchmark comparison only).
+    pub(crate) rebuild_every_step: bool,
     /// Candidate (vertex, triangle) and (edge, edge) pairs of this step.
     vt: Vec<[u32; 2]>,
     ee: Vec<[u32; 2]>,
@@ -68,15 +71,14 @@ impl SelfCollider {
         Self {
             h: spec.thickness,
             mu: spec.friction,
-            tri_boxes: vec![Aabb::EMPTY; tris.len()],
-            edge_boxes: vec![Aabb::EMPTY; edges.len()],
             tris,
             edges,
             verts,
             x_prev: world.state.x.clone(),
             prev_step: Some(world.state.step),
-            tri_hash: SpatialHash::new(),
-            edge_hash: SpatialHash::new(),
+            vbox: Vec::new(),
+            list: Candidates::default(),
+            rebuild_every_step: false,
             vt: Vec::new(),
             ee: Vec::new(),
             vt_ccd: Vec::new(),
@@ -155,62 +157,65 @@ impl SelfCollider {
         self.ee.truncate(kept);
     }
 
-    /// Broad phase: swept, inflated boxes → hashes → candidate pairs.
+    /// Broad phase: each vertex's swept box (start to end of the step); the
+    /// kept candidate list is rebuilt when one left its reference box; the
+    /// listed pairs whose current swept boxes overlap (the triangle's or
+    /// edges' inflated by h, as a per-step hash would test) go on to `prune`.
     fn gather(&mut self, world: &World) {
         let x = &world.state.x;
         let xp = &self.x_prev;
         let h = self.h;
-        let fixed = &world.topo.is_fixed;
-        let mut extent = 0.0;
-        for (k, t) in self.tris.iter().enumerate() {
+        self.vbox.clear();
+        self.vbox.extend((0..world.n_verts()).map(|i| {
             let mut b = Aabb::EMPTY;
-            for &v in t {
-                b.grow(at(x, v as usize));
-                b.grow(at(xp, v as usize));
-            }
-            b.inflate(h);
-            extent += (b.max[0] - b.min[0])
-                .max(b.max[1] - b.min[1])
-                .max(b.max[2] - b.min[2]);
-            self.tri_boxes[k] = b;
+            b.grow(at(x, i));
+            b.grow(at(xp, i));
+            b
+        }));
+        let prims = Prims {
+            tris: &self.tris,
+            edges: &self.edges,
+            verts: &self.verts,
+            fixed: &world.topo.is_fixed,
+            reach: h,
+        };
+        if self.rebuild_every_step {
+            self.list.invalidate();
         }
-        // Cells about the size of a primitive's box: each box covers a few
-        // cells and each cell holds a few boxes.
-        let cell = (extent / self.tris.len().max(1) as f64).max(1e-9);
-        self.tri_hash.build(&self.tri_boxes, cell);
+        self.list.ensure(prims, &self.vbox, h);
+        let vbox = &self.vbox;
+        let union = |b: &mut Aabb, v: u32| {
+            let o = &vbox[v as usize];
+            for c in 0..3 {
+                b.min[c] = b.min[c].min(o.min[c]);
+                b.max[c] = b.max[c].max(o.max[c]);
+            }
+        };
         self.vt.clear();
-        let (tris, vt, tri_hash) = (&self.tris, &mut self.vt, &self.tri_hash);
-        for &v in &self.verts {
-            let mut q = Aabb::EMPTY;
-            q.grow(at(x, v as usize));
-            q.grow(at(xp, v as usize));
-            tri_hash.query(&q, |t| {
-                let tv = tris[t as usize];
-                if tv.contains(&v) || (fixed[v as usize] && tv.iter().all(|&u| fixed[u as usize])) {
-                    return;
-                }
-                vt.push([v, t]);
-            });
-        }
-        for (k, e) in self.edges.iter().enumerate() {
-            let mut b = Aabb::EMPTY;
-            for &v in e {
-                b.grow(at(x, v as usize));
-                b.grow(at(xp, v as usize));
+        for &[v, t] in &self.list.vt {
+            let mut tb = Aabb::EMPTY;
+            for &u in &self.tris[t as usize] {
+                union(&mut tb, u);
             }
-            b.inflate(0.5 * h);
-            self.edge_boxes[k] = b;
+            tb.inflate(h);
+            if tb.overlaps(&vbox[v as usize]) {
+                self.vt.push([v, t]);
+            }
         }
-        self.edge_hash.build(&self.edge_boxes, cell);
         self.ee.clear();
-        let (edges, ee) = (&self.edges, &mut self.ee);
-        self.edge_hash.self_pairs(|k, f| {
-            let (e, g) = (edges[k as usize], edges[f as usize]);
-            if g.contains(&e[0]) || g.contains(&e[1]) || e.iter().chain(&g).all(|&u| fixed[u as usize]) {
-                return;
+        for &[e, f] in &self.list.ee {
+            let (mut eb, mut fb) = (Aabb::EMPTY, Aabb::EMPTY);
+            for &u in &self.edges[e as usize] {
+                union(&mut eb, u);
             }
-            ee.push([k, f]);
-        });
+            for &u in &self.edges[f as usize] {
+                union(&mut fb, u);
+            }
+            eb.inflate(h);
+            if eb.overlaps(&fb) {
+                self.ee.push([e, f]);
+            }
+        }
     }
 
     /// Resolves self-contacts; returns (proximity, continuous) resolutions.
@@ -220,6 +225,8 @@ impl SelfCollider {
         if !have_prev {
             self.x_prev.clear();
             self.x_prev.extend_from_slice(&world.state.x);
+            // A reset or reload: the kept list belongs to another state.
+            self.list.invalidate();
         }
         self.gather(world);
         self.prune(world, have_prev);
@@ -333,6 +340,11 @@ impl SelfCollider {
     /// by the distance filter.
     pub(crate) fn candidates(&self) -> ((usize, usize), (usize, usize)) {
         (self.n_broad, (self.vt.len(), self.ee.len()))
+    }
+
+    /// Times the candidate list was built.
+    pub(crate) fn rebuilds(&self) -> u64 {
+        self.list.rebuilds
     }
 
     /// Remembers the end-of-step positions as the next step's start.

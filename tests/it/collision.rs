@@ -865,3 +865,170 @@ fn bad_collision_parameters_are_refused_naming_the_field() {
         assert!(err.reason.contains("NaN"), "{err:?}");
     }
 }
+
+// ------------------------------------------------------------------ contact that keeps up
+
+/// Two sheets `gap` apart, the upper one (offset sideways so vertices do not
+/// meet vertices) thrown down at `speed`; the lower one pinned when `pin`.
+fn two_sheets(cells: usize, dt: f64, h: f64, gap: f64, speed: f64, pin: bool) -> (Session, usize) {
+    let text = format!(
+        r#"{{"name": "shot", "mesh": {{"kind": "grid", "size": [0.5, 0.5], "cells": [{cells}, {cells}]}},
+        "material": {{"k": 10, "m": 0.01}},
+        "integrator": {{"scheme": "verlet", "dt": {dt}}},
+        "collision": {{"self_collision": true, "self_thickness": {h}}}}}"#
+    );
+    let mut sc = scene::parse_str(&text, "shot", Path::new(".")).unwrap();
+    let n = sc.mesh.n_verts();
+    let mut upper = sc.mesh.clone();
+    let spacing = 0.5 / cells as f64;
+    for i in 0..upper.n_verts() {
+        upper.positions[3 * i + 2] += gap;
+        upper.positions[3 * i] += 0.31 * spacing;
+        upper.positions[3 * i + 1] += 0.43 * spacing;
+    }
+    sc.mesh.append(&upper);
+    if pin {
+        sc.drive.pinned = (0..n as u32).collect();
+    }
+    let mut s = Session::new(sc);
+    for i in n..s.world.n_verts() {
+        s.world.add_external_velocity(i, [0.0, 0.0, -speed]);
+    }
+    (s, n)
+}
+
+/// Shoots the upper sheet down at `speed` and checks after every step that
+/// no triangle pair intersects and no upper vertex went below the pinned
+/// sheet; returns the continuous hits.
+fn shoot(speed: f64, steps: usize) -> usize {
+    // 16 × 16 cells of 3.1 cm, Δt = 1 ms, h = 1 cm.
+    let (mut s, n) = two_sheets(16, 1e-3, 0.01, 0.05, speed, true);
+    let mut ccd = 0;
+    for step in 0..steps {
+        s.step_n(1);
+        ccd += s.collider.as_ref().unwrap().last_ccd_hits;
+        let check = self_check(&s, 0.0);
+        assert_eq!(
+            check.intersections, 0,
+            "{speed} m/s, step {step}: the sheets intersect (first {:?})",
+            check.first
+        );
+        let x = &s.world.state.x;
+        let min_upper = (n..s.world.n_verts())
+            .map(|i| x[3 * i + 2])
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            min_upper > 0.0,
+            "{speed} m/s, step {step}: a vertex of the upper sheet went through: z = {min_upper}"
+        );
+    }
+    ccd
+}
+
+#[test]
+fn a_sheet_shot_onto_a_pinned_sheet_stays_apart_at_every_step() {
+    // 50 m/s: the upper sheet moves 5 cm (1.6 cells, 5 h) per step, so only
+    // the continuous check sees the crossing.
+    let ccd = shoot(50.0, 20);
+    assert!(ccd > 0, "the continuous check caught nothing");
+}
+
+#[test]
+fn a_fast_fold_never_intersects_at_any_step() {
+    // fold.json thrown sideways five times faster (3 m/s): the sheet slaps
+    // onto itself; the exact triangle test runs after every step.
+    let mut sc = load("fold.json");
+    sc.drive.initial_velocity = Some([0.0, 3.0, 0.0]);
+    let mut s = Session::new(sc);
+    let steps = (1.0 / s.world.params().dt).round() as usize;
+    let mut self_contacts = 0;
+    for step in 0..steps {
+        let rep = s.step_n(1);
+        assert!(rep.stable, "unstable at step {step}");
+        self_contacts += s.collider.as_ref().unwrap().last_self_contacts;
+        let c = self_check(&s, 0.0);
+        assert_eq!(
+            c.intersections, 0,
+            "step {step} (t = {:.4} s): {} intersecting pairs, first {:?}",
+            s.world.state.t, c.intersections, c.first
+        );
+    }
+    assert!(self_contacts > 0, "the fast fold never touched itself");
+}
+
+#[test]
+fn the_kept_candidate_list_gives_the_same_bits_as_rebuilding_every_step() {
+    // The list kept across steps is a superset of the pairs whose swept
+    // boxes overlap, and the per-step box test picks exactly those: the run
+    // must be bit-identical to one that rebuilds the list every step, while
+    // rebuilding far less often.
+    let run = |rebuild: bool| {
+        let mut s = Session::new(load("fold.json"));
+        s.collider.as_mut().unwrap().set_self_rebuild_every_step(rebuild);
+        let steps = (0.6 / s.world.params().dt).round() as u64;
+        let mut contacts = 0;
+        for _ in 0..steps {
+            s.step_n(1);
+            contacts += s.collider.as_ref().unwrap().last_self_contacts;
+        }
+        let rebuilds = s.collider.as_ref().unwrap().self_rebuilds();
+        (s.world.state.x.clone(), contacts, rebuilds, steps)
+    };
+    let (x_kept, c_kept, r_kept, steps) = run(false);
+    let (x_every, c_every, r_every, _) = run(true);
+    println!(
+        "fold 0.6 s: {steps} steps, {c_kept} self-contacts, list built {r_kept} times (kept) vs {r_every}"
+    );
+    assert!(c_kept > 0, "no self-contact: the comparison tests nothing");
+    assert_eq!(c_kept, c_every);
+    assert!(
+        x_kept
+            .iter()
+            .zip(&x_every)
+            .all(|(a, b)| a.to_bits() == b.to_bits()),
+        "kept list and per-step rebuild differ"
+    );
+    assert!(r_every >= steps);
+    assert!(
+        r_kept * 4 < steps,
+        "the list was rebuilt {r_kept} times in {steps} steps"
+    );
+}
+
+#[test]
+fn the_shipped_table_cloth_never_intersects_itself() {
+    // tablecloth.json runs with self-collision: the corner folds of the
+    // overhang stay apart at every output frame and in the final state
+    // (without it an exact test found at least ten intersecting pairs).
+    let sc = load("tablecloth.json");
+    assert!(
+        sc.collision.as_ref().unwrap().self_collision.is_some(),
+        "tablecloth.json has self-collision off"
+    );
+    let duration = sc.duration;
+    let mut s = Session::new(sc);
+    run_frames(&mut s, duration, |s, frame| {
+        let c = self_check(s, 0.0);
+        assert_eq!(
+            c.intersections, 0,
+            "frame {frame}: {} intersecting pairs, first {:?}",
+            c.intersections, c.first
+        );
+    });
+}
+
+#[test]
+fn the_table_cloth_without_self_collision_intersects_itself() {
+    // The same scene with self-collision off: the test above would catch it.
+    let mut sc = load("tablecloth.json");
+    sc.collision.as_mut().unwrap().self_collision = None;
+    let duration = sc.duration;
+    let mut s = Session::new(sc);
+    run_frames(&mut s, duration, |_, _| {});
+    let c = self_check(&s, 0.0);
+    println!(
+        "tablecloth without self-collision: {} intersecting pairs at the end",
+        c.intersections
+    );
+    assert!(c.intersections > 0, "the overhang never folds onto itself");
+}
