@@ -18,8 +18,15 @@ use super::hash::{Aabb, SpatialHash};
 /// largest swept-box size of the step that rebuilt), at most `MAX_MARGIN`.
 /// A larger margin means fewer rebuilds but a longer list to filter.
 const MIN_MARGIN: f64 = 0.5;
-const MAX_MARGIN: f64 = 4.0;
-const SWEEP_FACTOR: f64 = 3.0;
+const MAX_MARGIN: f64 = 2.0;
+const SWEEP_FACTOR: f64 = 1.0;
+
+/// The reference box also holds where each vertex would be after this many
+/// more steps at its current velocity: a falling or sliding cloth then stays
+/// inside its boxes for about that many steps, where a box centred on the
+/// present position is left after margin / displacement steps. Only the
+/// rebuild frequency depends on it, never which pairs are found.
+const LOOKAHEAD_STEPS: f64 = 6.0;
 
 /// Topology the broad phase works on.
 #[derive(Debug, Clone, Copy)]
@@ -68,17 +75,18 @@ impl Candidates {
                 .all(|&v| contains(&self.ref_box[v as usize], &vbox[v as usize]))
     }
 
-    /// Makes sure the list covers the vertices' current swept boxes `vbox`;
-    /// rebuilds it when one left its reference box. Returns whether it did.
-    pub(crate) fn ensure(&mut self, p: Prims, vbox: &[Aabb], h: f64) -> bool {
+    /// Makes sure the list covers the vertices' current swept boxes `vbox`
+    /// (the hull of `x_prev` and `x`, flat xyz arrays); rebuilds it when one
+    /// left its reference box. Returns whether it did.
+    pub(crate) fn ensure(&mut self, p: Prims, vbox: &[Aabb], x: &[f64], x_prev: &[f64], h: f64) -> bool {
         if self.covers(p, vbox) {
             return false;
         }
-        self.rebuild(p, vbox, h);
+        self.rebuild(p, vbox, x, x_prev, h);
         true
     }
 
-    fn rebuild(&mut self, p: Prims, vbox: &[Aabb], h: f64) {
+    fn rebuild(&mut self, p: Prims, vbox: &[Aabb], x: &[f64], x_prev: &[f64], h: f64) {
         let sweep = p
             .verts
             .iter()
@@ -93,8 +101,14 @@ impl Candidates {
             MAX_MARGIN * h
         };
         self.ref_box.clear();
-        self.ref_box.extend(vbox.iter().map(|b| {
+        self.ref_box.extend(vbox.iter().enumerate().map(|(i, b)| {
             let mut b = *b;
+            if 3 * i + 2 < x.len().min(x_prev.len()) {
+                let ahead: [f64; 3] = std::array::from_fn(|c| {
+                    x[3 * i + c] + LOOKAHEAD_STEPS * (x[3 * i + c] - x_prev[3 * i + c])
+                });
+                b.grow(ahead);
+            }
             b.inflate(margin);
             b
         }));
@@ -215,6 +229,7 @@ mod tests {
             fixed: &fixed,
             reach: h,
         };
+        let flat = |x: &[[f64; 3]]| -> Vec<f64> { x.iter().flatten().copied().collect() };
         let boxes = |x: &[[f64; 3]]| -> Vec<Aabb> {
             x.iter()
                 .map(|&q| {
@@ -225,8 +240,12 @@ mod tests {
                 .collect()
         };
         let mut c = Candidates::default();
-        assert!(c.ensure(p, &boxes(&x0), h));
-        assert!(!c.ensure(p, &boxes(&x0), h), "nothing moved: no rebuild");
+        let f0 = flat(&x0);
+        assert!(c.ensure(p, &boxes(&x0), &f0, &f0, h));
+        assert!(
+            !c.ensure(p, &boxes(&x0), &f0, &f0, h),
+            "nothing moved: no rebuild"
+        );
         // Move every vertex by less than the margin: still covered, and
         // every pair the moved boxes give by brute force is in the list.
         let small: Vec<[f64; 3]> = x0
@@ -234,7 +253,11 @@ mod tests {
             .enumerate()
             .map(|(i, q)| [q[0] + 0.01 * (i % 3) as f64, q[1], q[2] - 0.02 * (i % 2) as f64])
             .collect();
-        assert!(!c.ensure(p, &boxes(&small), h), "within the margin: kept");
+        let fs = flat(&small);
+        assert!(
+            !c.ensure(p, &boxes(&small), &fs, &f0, h),
+            "within the margin: kept"
+        );
         for (t, tv) in tris.iter().enumerate() {
             let mut tb = Aabb::EMPTY;
             for &v in tv {
@@ -255,11 +278,11 @@ mod tests {
         // A vertex moved far: rebuilt.
         let mut far = small.clone();
         far[3][2] += 1.0;
-        assert!(c.ensure(p, &boxes(&far), h));
+        assert!(c.ensure(p, &boxes(&far), &flat(&far), &fs, h));
         assert_eq!(c.rebuilds, 2);
         // Non-finite positions do not panic.
         far[0][0] = f64::NAN;
         far[1][1] = f64::INFINITY;
-        c.ensure(p, &boxes(&far), h);
+        c.ensure(p, &boxes(&far), &flat(&far), &fs, h);
     }
 }

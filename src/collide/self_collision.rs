@@ -182,7 +182,7 @@ impl SelfCollider {
         if self.rebuild_every_step {
             self.list.invalidate();
         }
-        self.list.ensure(prims, &self.vbox, h);
+        self.list.ensure(prims, &self.vbox, x, xp, h);
         let vbox = &self.vbox;
         let union = |b: &mut Aabb, v: u32| {
             let o = &vbox[v as usize];

@@ -913,8 +913,14 @@ fn shoot(speed: f64, steps: usize) -> usize {
             "{speed} m/s, step {step}: the sheets intersect (first {:?})",
             check.first
         );
+        // The upper sheet is offset sideways, so its last row and column
+        // overhang the pinned one and may fall past its edge: only the
+        // vertices over the pinned sheet's footprint must stay above it.
         let x = &s.world.state.x;
+        let (lo, hi) = drape::sim::mesh::bounds_of(&x[..3 * n]);
+        let over = |i: usize| (0..2).all(|c| x[3 * i + c] > lo[c] && x[3 * i + c] < hi[c]);
         let min_upper = (n..s.world.n_verts())
+            .filter(|&i| over(i))
             .map(|i| x[3 * i + 2])
             .fold(f64::INFINITY, f64::min);
         assert!(
