@@ -236,10 +236,23 @@ impl SelfCollider {
         // a small fraction of the thickness.
         let eps = 1e-3 * h;
         let (mut n_prox, mut n_ccd) = (0, 0);
-        for _ in 0..SELF_ITERS {
+        // Gauss–Seidel favours the pairs it visits first; the list is sorted
+        // by vertex index (row by row), so one fixed direction would bias the
+        // response along the mesh (the table cloth's −y overhang hung 11 %
+        // lower than the +y one). Sweeps alternate direction, and so does
+        // the first sweep from step to step (symmetric Gauss–Seidel).
+        let step_parity = (world.state.step % 2) as usize;
+        for sweep in 0..SELF_ITERS {
+            let backward = (sweep + step_parity) % 2 == 1;
+            let order = |n: usize, k: usize| if backward { n - 1 - k } else { k };
             let mut hits = 0;
             if have_prev {
-                for (&[v, t], _) in self.vt.iter().zip(&self.vt_ccd).filter(|(_, c)| **c) {
+                for k in 0..self.vt.len() {
+                    let k = order(self.vt.len(), k);
+                    if !self.vt_ccd[k] {
+                        continue;
+                    }
+                    let [v, t] = self.vt[k];
                     let v = v as usize;
                     let tv = self.tris[t as usize];
                     let (a, b, c) = (tv[0] as usize, tv[1] as usize, tv[2] as usize);
@@ -253,7 +266,12 @@ impl SelfCollider {
                         n_ccd += 1;
                     }
                 }
-                for (&[e, f], _) in self.ee.iter().zip(&self.ee_ccd).filter(|(_, c)| **c) {
+                for k in 0..self.ee.len() {
+                    let k = order(self.ee.len(), k);
+                    if !self.ee_ccd[k] {
+                        continue;
+                    }
+                    let [e, f] = self.ee[k];
                     let (e, f) = (self.edges[e as usize], self.edges[f as usize]);
                     let idx = [e[0] as usize, e[1] as usize, f[0] as usize, f[1] as usize];
                     let x = &world.state.x;
@@ -271,7 +289,8 @@ impl SelfCollider {
             // Proximity at the end of the step; a pair settled at h by an
             // earlier sweep is left alone.
             let h_in = h * (1.0 - 1e-9);
-            for &[v, t] in &self.vt {
+            for k in 0..self.vt.len() {
+                let [v, t] = self.vt[order(self.vt.len(), k)];
                 let v = v as usize;
                 let tv = self.tris[t as usize];
                 let (a, b, c) = (tv[0] as usize, tv[1] as usize, tv[2] as usize);
@@ -306,7 +325,8 @@ impl SelfCollider {
                     }
                 }
             }
-            for &[e, f] in &self.ee {
+            for k in 0..self.ee.len() {
+                let [e, f] = self.ee[order(self.ee.len(), k)];
                 let (e, f) = (self.edges[e as usize], self.edges[f as usize]);
                 let idx = [e[0] as usize, e[1] as usize, f[0] as usize, f[1] as usize];
                 let x = &world.state.x;
