@@ -772,9 +772,29 @@ fn table_cloth_settles_symmetric_with_area_kept() {
     );
     // It draped: the overhang hangs well below the table top.
     assert!(lo[2] < -0.2, "the cloth did not drape: lowest point {}", lo[2]);
+    // It came down onto the table: the part that started well inside the
+    // oval rests on the top (z = −0.02 m) at the obstacle thickness. (The
+    // highest point, which this test once required below the start height
+    // z = 0, is no test of that: it is the crest of a buckle on the table
+    // near the rim at x ≈ −0.45 m, 1.4 cm above the resting layer without
+    // self-collision and 1.6 cm with it, i.e. at z = +0.8 mm.)
+    let (top, thick) = (-0.02, 0.005);
+    let mut n_inner = 0;
+    for i in 0..s.world.n_verts() {
+        let p0 = pos(&s.world.initial.x, i);
+        if (p0[0] / 0.6).powi(2) + (p0[1] / 0.4).powi(2) < 0.5 {
+            n_inner += 1;
+            let z = x[3 * i + 2];
+            assert!(
+                (z - (top + thick)).abs() < 2e-3,
+                "vertex {i} (started at {p0:?}) is not on the table top: z = {z}"
+            );
+        }
+    }
+    assert!(n_inner > 100, "only {n_inner} vertices over the table");
     assert!(
-        hi[2] < 0.0,
-        "the cloth did not come down onto the table: highest point {}",
+        hi[2] < 0.02,
+        "a part of the cloth is far above the table: highest point {}",
         hi[2]
     );
 }
