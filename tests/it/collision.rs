@@ -1000,10 +1000,15 @@ fn the_kept_candidate_list_gives_the_same_bits_as_rebuilding_every_step() {
         let rebuilds = s.collider.as_ref().unwrap().self_rebuilds();
         (s.world.state.x.clone(), contacts, rebuilds, steps)
     };
+    let t0 = std::time::Instant::now();
     let (x_kept, c_kept, r_kept, steps) = run(false);
+    let t_kept = t0.elapsed().as_secs_f64();
+    let t0 = std::time::Instant::now();
     let (x_every, c_every, r_every, _) = run(true);
+    let t_every = t0.elapsed().as_secs_f64();
     println!(
-        "fold 0.6 s: {steps} steps, {c_kept} self-contacts, list built {r_kept} times (kept) vs {r_every}"
+        "fold 0.6 s: {steps} steps, {c_kept} self-contacts, list built {r_kept} times (kept) vs {r_every}; \
+         wall {t_kept:.2} s kept vs {t_every:.2} s rebuilding every step"
     );
     assert!(c_kept > 0, "no self-contact: the comparison tests nothing");
     assert_eq!(c_kept, c_every);
