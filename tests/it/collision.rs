@@ -669,9 +669,29 @@ fn spatial_hash_finds_exactly_the_brute_force_pairs() {
 
 // ------------------------------------------------------------------ table cloth
 
+/// tablecloth.json with self-collision on (h = 1 cm, μ = 0.3). The shipped
+/// scene keeps it off until the pass is cheap enough for the scene to stay
+/// real time (issue 15 item 5).
+fn table_cloth_with_self_collision() -> Scene {
+    let mut sc = load("tablecloth.json");
+    sc.collision.as_mut().unwrap().self_collision = Some(collide::SelfCollisionSpec {
+        thickness: 0.01,
+        friction: 0.3,
+    });
+    sc
+}
+
 #[test]
 fn table_cloth_settles_symmetric_with_area_kept() {
-    let sc = load("tablecloth.json");
+    table_cloth_settles_symmetric(load("tablecloth.json"));
+}
+
+#[test]
+fn table_cloth_with_self_collision_settles_symmetric_with_area_kept() {
+    table_cloth_settles_symmetric(table_cloth_with_self_collision());
+}
+
+fn table_cloth_settles_symmetric(sc: Scene) {
     assert!(
         ((sc.k / sc.m).sqrt() - 1000.0).abs() < 1e-9,
         "paper: sqrt(k/m) = 1000"
@@ -1027,15 +1047,11 @@ fn the_kept_candidate_list_gives_the_same_bits_as_rebuilding_every_step() {
 }
 
 #[test]
-fn the_shipped_table_cloth_never_intersects_itself() {
-    // tablecloth.json runs with self-collision: the corner folds of the
-    // overhang stay apart at every output frame and in the final state
-    // (without it an exact test found at least ten intersecting pairs).
-    let sc = load("tablecloth.json");
-    assert!(
-        sc.collision.as_ref().unwrap().self_collision.is_some(),
-        "tablecloth.json has self-collision off"
-    );
+fn the_table_cloth_with_self_collision_never_intersects_itself() {
+    // With self-collision the corner folds of the overhang stay apart at
+    // every output frame and in the final state (without it the exact test
+    // finds intersecting pairs: the test below).
+    let sc = table_cloth_with_self_collision();
     let duration = sc.duration;
     let mut s = Session::new(sc);
     run_frames(&mut s, duration, |s, frame| {
@@ -1050,7 +1066,7 @@ fn the_shipped_table_cloth_never_intersects_itself() {
 
 #[test]
 fn the_table_cloth_without_self_collision_intersects_itself() {
-    // The same scene with self-collision off: the test above would catch it.
+    // The shipped scene, self-collision off: the test above would catch it.
     let mut sc = load("tablecloth.json");
     sc.collision.as_mut().unwrap().self_collision = None;
     let duration = sc.duration;
