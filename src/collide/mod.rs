@@ -9,7 +9,10 @@
 //! Obstacle response: a vertex closer than the obstacle's `thickness` to its
 //! surface is projected out along the surface normal; its normal velocity is
 //! reflected with `restitution` (0 = inelastic) and its tangential velocity
-//! reduced by Coulomb friction, |Δv_t| ≤ μ |Δv_n|.
+//! reduced by Coulomb friction, |Δv_t| ≤ μ |Δv_n|. With `edge_contact`
+//! (the default) cloth edges straddling a ridge or rim and face interiors
+//! over a corner or tangent point get the same response at their closest
+//! point, split over their vertices by barycentric weight (`contact.rs`).
 //!
 //! Self-collision (`"self_collision": true`): every step the swept boxes of
 //! triangles and edges (start-of-step to end-of-step positions, inflated by
@@ -27,6 +30,7 @@
 //! Cost: O(n N) as in the paper (N primitives, n per hash cell). All buffers
 //! belong to the `Collider`; after the first steps nothing allocates.
 
+mod contact;
 mod hash;
 mod narrow;
 mod obstacle;
@@ -37,7 +41,7 @@ pub use narrow::{closest_on_triangle, closest_segments};
 pub use obstacle::{Obstacle, Surface, ellipse_closest_point};
 
 use crate::sim::World;
-use crate::sim::vec3::{add, at, dot, norm, scale, sub};
+use contact::ObstacleContact;
 use self_collision::SelfCollider;
 
 /// Validated self-collision settings.
@@ -59,6 +63,10 @@ pub struct CollisionSpec {
     pub friction: f64,
     pub restitution: f64,
     pub self_collision: Option<SelfCollisionSpec>,
+    /// Edge and face contact against obstacles (`collision.edge_contact`,
+    /// default true): cloth edges against ridges and rims, faces against
+    /// corners and tangent points, besides the vertices.
+    pub edge_contact: bool,
 }
 
 /// The collision stage: obstacles against vertices, and the cloth against
@@ -73,6 +81,7 @@ pub struct Collider {
     /// Crossings caught by the continuous check in the last `apply`.
     pub last_ccd_hits: usize,
     self_collider: Option<SelfCollider>,
+    obstacle_contact: ObstacleContact,
 }
 
 impl Collider {
@@ -83,7 +92,20 @@ impl Collider {
             last_self_contacts: 0,
             last_ccd_hits: 0,
             self_collider: spec.self_collision.as_ref().map(|s| SelfCollider::new(s, world)),
+            obstacle_contact: ObstacleContact::new(spec, world),
         }
+    }
+
+    /// Obstacle contacts of cloth edges (against ridges and rims) resolved by
+    /// the last `apply`, over all its sweeps.
+    pub fn last_edge_contacts(&self) -> usize {
+        self.obstacle_contact.last_edge_contacts
+    }
+
+    /// Obstacle contacts of cloth face interiors (against corners and
+    /// tangent points) resolved by the last `apply`, over all its sweeps.
+    pub fn last_face_contacts(&self) -> usize {
+        self.obstacle_contact.last_face_contacts
     }
 
     /// Whether the cloth is checked against itself.
@@ -124,51 +146,9 @@ impl Collider {
         total
     }
 
-    /// Obstacle contacts of every moving vertex; returns how many.
-    fn obstacles(&self, world: &mut World) -> usize {
-        if self.spec.obstacles.is_empty() {
-            return 0;
-        }
-        let n = world.n_verts();
-        let mut contacts = 0;
-        for i in 0..n {
-            if world.topo.is_fixed[i] {
-                continue;
-            }
-            for (o, s) in self.spec.obstacles.iter().zip(&self.spec.surfaces) {
-                let p = at(&world.state.x, i);
-                if o.far(p, s.thickness) {
-                    continue;
-                }
-                let (d, nrm) = o.distance(p);
-                if d >= s.thickness {
-                    continue;
-                }
-                contacts += 1;
-                for c in 0..3 {
-                    world.state.x[3 * i + c] += (s.thickness - d) * nrm[c];
-                }
-                // The total velocity: the integrated part plus any
-                // prescribed field.
-                let mut v = at(&world.state.w, i);
-                if let Some(f) = &world.drive.field {
-                    v = add(v, f.at(&world.state.x[3 * i..3 * i + 3], world.state.t));
-                }
-                let vn = dot(v, nrm);
-                if vn < 0.0 {
-                    // Normal: reflect with restitution. Tangential: Coulomb.
-                    let dvn = -(1.0 + s.restitution) * vn;
-                    let vt = sub(v, scale(nrm, vn));
-                    let vt_len = norm(vt);
-                    let f = if vt_len > 0.0 {
-                        (s.friction * dvn / vt_len).min(1.0)
-                    } else {
-                        0.0
-                    };
-                    world.add_external_velocity(i, sub(scale(nrm, dvn), scale(vt, f)));
-                }
-            }
-        }
-        contacts
+    /// Obstacle contacts of the cloth (vertices, and edges and faces when
+    /// `edge_contact`); returns how many (`contact.rs`).
+    fn obstacles(&mut self, world: &mut World) -> usize {
+        self.obstacle_contact.apply(&self.spec, world)
     }
 }

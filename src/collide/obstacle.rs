@@ -218,6 +218,62 @@ impl Obstacle {
     }
 }
 
+impl Obstacle {
+    /// Support point of the solid in unit direction `n`: a point of the
+    /// obstacle farthest along `n` (argmax of n · x over the solid), or
+    /// `None` for a plane (unbounded). A cloth face with outward normal `n`
+    /// comes closest to the convex solid at the projection of this point onto
+    /// its plane, when that projection falls inside the face: the box's
+    /// corners, the sphere's and the rounded rim's tangent points.
+    pub fn support(&self, n: [f64; 3]) -> Option<[f64; 3]> {
+        match *self {
+            Obstacle::Plane { .. } => None,
+            Obstacle::Sphere { center, radius } => Some(add(center, scale(n, radius))),
+            Obstacle::Box {
+                center,
+                half_extents,
+                axes,
+            } => {
+                let mut s = center;
+                for k in 0..3 {
+                    s = add(s, scale(axes[k], sign(dot(n, axes[k])) * half_extents[k]));
+                }
+                Some(s)
+            }
+            Obstacle::EllipticTable {
+                center,
+                semi_axes: [a, b],
+                height,
+                rim_radius: rim,
+            } => {
+                // The table is the inset solid (the ellipse's inner parallel
+                // curve at distance `rim`, extruded over the slab shrunk by
+                // `rim`) swept by a ball of radius `rim` (valid since
+                // rim < b²/a, checked by the scene validation): its support
+                // point is the inset solid's plus rim · n. The ellipse's
+                // support point along the unit horizontal u is
+                // (a² u_x, b² u_y) / sqrt(a² u_x² + b² u_y²), the inner
+                // curve's that minus rim · u.
+                let l = n[0].hypot(n[1]);
+                let (mut sx, mut sy) = (center[0], center[1]);
+                if l > 0.0 {
+                    let (ux, uy) = (n[0] / l, n[1] / l);
+                    let h = (a * a * ux * ux + b * b * uy * uy).sqrt();
+                    sx += a * a * ux / h - rim * ux;
+                    sy += b * b * uy / h - rim * uy;
+                }
+                let z_mid = center[2] - 0.5 * height;
+                let sz = if n[2] == 0.0 {
+                    z_mid
+                } else {
+                    z_mid + sign(n[2]) * (0.5 * height - rim)
+                };
+                Some(add([sx, sy, sz], scale(n, rim)))
+            }
+        }
+    }
+}
+
 pub(crate) fn sign(v: f64) -> f64 {
     if v < 0.0 { -1.0 } else { 1.0 }
 }

@@ -556,6 +556,11 @@ pub struct CollisionFile {
     /// Cloth-on-cloth friction μ (default: `friction`).
     #[serde(default)]
     pub self_friction: Option<f64>,
+    /// Edge and face contact against obstacles besides vertex contact
+    /// (default true; only with obstacles): cloth edges against ridges and
+    /// rims, face interiors against corners and tangent points.
+    #[serde(default)]
+    pub edge_contact: Option<bool>,
 }
 
 fn default_thickness() -> f64 {

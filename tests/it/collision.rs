@@ -860,6 +860,7 @@ fn bad_collision_parameters_are_refused_naming_the_field() {
             self_collision: false,
             self_thickness: None,
             self_friction: None,
+            edge_contact: None,
         };
         let err = drape::scene::collision::validate(&file).expect_err("NaN accepted");
         assert!(err.reason.contains("NaN"), "{err:?}");

@@ -107,7 +107,11 @@ pub(super) fn validate_in(ctx: &Ctx, c: &CollisionFile) -> Result<CollisionSpec,
         }
         None
     };
+    if c.edge_contact.is_some() && obstacles.is_empty() {
+        return Err(ctx.err("edge_contact", "only used with \"obstacles\" (the list is empty)"));
+    }
     Ok(CollisionSpec {
+        edge_contact: c.edge_contact.unwrap_or(true),
         obstacles,
         surfaces,
         thickness: defaults.thickness,

@@ -1,0 +1,394 @@
+//! Obstacle contact of the cloth: vertices, edges and faces
+//! (`docs/collision.md`, "Obstacle edge and face contact").
+//!
+//! Vertices closer than the thickness are projected out along the surface
+//! normal. That alone lets a sheet draped over a ridge (a box turned 45°,
+//! the table's rim) keep every vertex outside while its faces cut into the
+//! obstacle between them. Every obstacle is convex, so its signed distance
+//! is convex on any cloth edge or face, and the closest point of a triangle
+//! is one of
+//! 1. a vertex (the vertex pass);
+//! 2. an interior point of an edge, which happens only where the distance
+//!    decreases inwards from both ends, n_a · (x_b − x_a) < 0 and
+//!    n_b · (x_a − x_b) < 0: the edge straddles a ridge or a rim. Such edges
+//!    are searched for the root of the derivative n(t) · e (regula falsi,
+//!    Illinois variant, on the bracket the end normals give);
+//! 3. an interior point of the face, which happens only where the solid's
+//!    normal there is the face's: the projection of the solid's support
+//!    point along the face normal (a box corner, the rim's or the sphere's
+//!    tangent point) onto the face's plane, when it falls inside the face.
+//!
+//! A contact point closer than the thickness is pushed out to it, the
+//! correction split over the edge's or face's vertices by the barycentric
+//! weights and inverse masses (Bridson et al. 2002: Δx_k = c_k w_k δ / Σ c_j²
+//! w_j, which moves the contact point by exactly δ with the least
+//! mass-weighted change), and gets the vertex response (restitution,
+//! Coulomb friction) on its interpolated velocity, split the same way.
+//! A few sweeps of vertices → edges → faces → vertices run until no edge or
+//! face is in contact, so vertices have the last word and the passes do not
+//! undo each other.
+
+use super::{CollisionSpec, Obstacle, Surface};
+use crate::sim::World;
+use crate::sim::vec3::{add, at, cross, dot, norm, scale, sub};
+
+/// Sweeps of the edge and face passes (each followed by the vertex pass).
+const SWEEPS: usize = 4;
+
+/// Iterations of the edge search; it stops earlier once the distance found
+/// is within `SLOP` of the edge's minimum.
+const EDGE_SEARCH_ITERS: usize = 40;
+
+/// Depths below this (m) are round-off of an earlier projection, not contact.
+const SLOP: f64 = 1e-9;
+
+/// Obstacle contact with its scratch.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct ObstacleContact {
+    /// Unique cloth edges (from the triangles); empty when edge contact is
+    /// off or every obstacle is a plane (a plane's distance is linear, so
+    /// edges and faces are never closer than their vertices).
+    edges: Vec<[u32; 2]>,
+    /// Per vertex and obstacle: distance after the vertex pass and normal
+    /// (d = NaN when the vertex is certainly farther than the thickness plus
+    /// the longest edge, so no edge or face through it can touch).
+    cache: Vec<[f64; 4]>,
+    /// Edge contacts of the last `apply` (all sweeps).
+    pub(crate) last_edge_contacts: usize,
+    /// Face contacts of the last `apply` (all sweeps).
+    pub(crate) last_face_contacts: usize,
+}
+
+impl ObstacleContact {
+    pub(crate) fn new(spec: &CollisionSpec, world: &World) -> Self {
+        let curved = spec.obstacles.iter().any(|o| !matches!(o, Obstacle::Plane { .. }));
+        let mut edges: Vec<[u32; 2]> = Vec::new();
+        if spec.edge_contact && curved {
+            edges = world
+                .topo
+                .mesh
+                .triangles
+                .iter()
+                .flat_map(|t| [[t[0], t[1]], [t[1], t[2]], [t[2], t[0]]])
+                .map(|[a, b]| [a.min(b), a.max(b)])
+                .collect();
+            edges.sort_unstable();
+            edges.dedup();
+        }
+        Self {
+            edges,
+            cache: Vec::new(),
+            last_edge_contacts: 0,
+            last_face_contacts: 0,
+        }
+    }
+
+    /// Vertex contacts, then sweeps of edge and face contacts each followed
+    /// by the vertex pass again. Returns how many contacts were resolved.
+    pub(crate) fn apply(&mut self, spec: &CollisionSpec, world: &mut World) -> usize {
+        self.last_edge_contacts = 0;
+        self.last_face_contacts = 0;
+        if spec.obstacles.is_empty() {
+            return 0;
+        }
+        if self.edges.is_empty() {
+            return self.vertices(spec, world, 0.0, false);
+        }
+        let x = &world.state.x;
+        let l_max = self
+            .edges
+            .iter()
+            .map(|&[a, b]| norm(sub(at(x, a as usize), at(x, b as usize))))
+            .fold(0.0, f64::max);
+        // Corrections of this pass lengthen edges by at most the thickness.
+        let margin = 1.1 * l_max + spec.surfaces.iter().map(|s| s.thickness).fold(0.0, f64::max);
+        let mut contacts = self.vertices(spec, world, margin, true);
+        for _ in 0..SWEEPS {
+            let e = self.edges(spec, world);
+            let f = self.faces(spec, world);
+            self.last_edge_contacts += e;
+            self.last_face_contacts += f;
+            if e + f == 0 {
+                break;
+            }
+            contacts += e + f + self.vertices(spec, world, margin, true);
+        }
+        contacts
+    }
+
+    /// Obstacle contacts of every moving vertex; fills the distance cache
+    /// (for vertices within `margin` of the thickness) when `fill`. Returns
+    /// how many. With `fill` false this is exactly the vertex-only contact.
+    fn vertices(&mut self, spec: &CollisionSpec, world: &mut World, margin: f64, fill: bool) -> usize {
+        let n = world.n_verts();
+        let n_obs = spec.obstacles.len();
+        if fill {
+            self.cache.clear();
+            self.cache.resize(n * n_obs, [f64::NAN; 4]);
+        }
+        let mut contacts = 0;
+        for i in 0..n {
+            let fixed = world.topo.is_fixed[i];
+            if fixed && !fill {
+                continue;
+            }
+            for (k, (o, s)) in spec.obstacles.iter().zip(&spec.surfaces).enumerate() {
+                let p = at(&world.state.x, i);
+                if o.far(p, s.thickness + margin) {
+                    continue;
+                }
+                let (d, nrm) = o.distance(p);
+                if fill {
+                    // After the projection below a moving vertex sits at
+                    // the thickness, along the same normal.
+                    let d_after = if fixed { d } else { d.max(s.thickness) };
+                    self.cache[i * n_obs + k] = [d_after, nrm[0], nrm[1], nrm[2]];
+                }
+                if fixed || d >= s.thickness {
+                    continue;
+                }
+                contacts += 1;
+                for c in 0..3 {
+                    world.state.x[3 * i + c] += (s.thickness - d) * nrm[c];
+                }
+                respond_vertex(world, i, nrm, s);
+            }
+        }
+        contacts
+    }
+
+    /// Edges straddling a ridge or rim closer than the thickness, pushed out
+    /// at their closest point. Returns how many.
+    fn edges(&mut self, spec: &CollisionSpec, world: &mut World) -> usize {
+        let n_obs = spec.obstacles.len();
+        let mut contacts = 0;
+        for &[a, b] in &self.edges {
+            let (a, b) = (a as usize, b as usize);
+            if world.topo.is_fixed[a] && world.topo.is_fixed[b] {
+                continue;
+            }
+            for (k, (o, s)) in spec.obstacles.iter().zip(&spec.surfaces).enumerate() {
+                if matches!(o, Obstacle::Plane { .. }) {
+                    continue;
+                }
+                let (ca, cb) = (self.cache[a * n_obs + k], self.cache[b * n_obs + k]);
+                if ca[0].is_nan() || cb[0].is_nan() {
+                    continue;
+                }
+                let (pa, pb) = (at(&world.state.x, a), at(&world.state.x, b));
+                let e = sub(pb, pa);
+                // The distance is 1-Lipschitz: no point of the edge is
+                // closer than this.
+                if 0.5 * (ca[0] + cb[0] - norm(e)) >= s.thickness {
+                    continue;
+                }
+                let (na, nb) = ([ca[1], ca[2], ca[3]], [cb[1], cb[2], cb[3]]);
+                let (ga, gb) = (dot(na, e), -dot(nb, e));
+                if ga >= 0.0 || gb >= 0.0 {
+                    continue;
+                }
+                // A convex function lies above its tangents at both ends:
+                // d(t) ≥ max(d_a + t g_a, d_b + (1 − t) g_b), whose lowest
+                // value bounds the edge's distance from below.
+                let t_x = ((cb[0] + gb - ca[0]) / (ga + gb)).clamp(0.0, 1.0);
+                if (ca[0] + t_x * ga).max(cb[0] + (1.0 - t_x) * gb) >= s.thickness {
+                    continue;
+                }
+                let (t, d, nrm) = closest_along(o, pa, e, ga, -gb);
+                if d >= s.thickness - SLOP || !(t > 0.0 && t < 1.0) {
+                    continue;
+                }
+                if push_out(world, &[a, b], &[1.0 - t, t], nrm, s, s.thickness - d) {
+                    contacts += 1;
+                }
+            }
+        }
+        contacts
+    }
+
+    /// Faces whose interior comes closer than the thickness to a corner or
+    /// tangent point of an obstacle, pushed out there. Returns how many.
+    fn faces(&mut self, spec: &CollisionSpec, world: &mut World) -> usize {
+        let n_obs = spec.obstacles.len();
+        let mut contacts = 0;
+        for ti in 0..world.topo.mesh.triangles.len() {
+            let tri = world.topo.mesh.triangles[ti].map(|v| v as usize);
+            if tri.iter().all(|&v| world.topo.is_fixed[v]) {
+                continue;
+            }
+            for (k, (o, s)) in spec.obstacles.iter().zip(&spec.surfaces).enumerate() {
+                let c = tri.map(|v| self.cache[v * n_obs + k]);
+                if c.iter().any(|ci| ci[0].is_nan()) {
+                    continue;
+                }
+                let n_v = c.map(|ci| [ci[1], ci[2], ci[3]]);
+                // One normal at all three vertices: they lie over one flat
+                // face of the solid (or inside one face's region), a convex
+                // set on which the distance is linear, so the face's
+                // closest point is a vertex.
+                if n_v[0] == n_v[1] && n_v[1] == n_v[2] {
+                    continue;
+                }
+                let x = tri.map(|v| at(&world.state.x, v));
+                let (e1, e2) = (sub(x[1], x[0]), sub(x[2], x[0]));
+                let m = cross(e1, e2);
+                let m_len = norm(m);
+                if m_len == 0.0 || !m_len.is_finite() {
+                    continue;
+                }
+                // The face normal on the cloth's side: the vertices are
+                // outside after the vertex pass, their normals point there.
+                let side = dot(m, add(add(n_v[0], n_v[1]), n_v[2]));
+                if side == 0.0 || !side.is_finite() {
+                    continue;
+                }
+                let nrm = scale(m, side.signum() / m_len);
+                let Some(sp) = o.support(nrm) else { continue };
+                let d = dot(nrm, sub(x[0], sp));
+                if d >= s.thickness - SLOP {
+                    continue;
+                }
+                // Barycentric coordinates of the support point's projection.
+                let r = sub(sp, x[0]);
+                let (d11, d12, d22) = (dot(e1, e1), dot(e1, e2), dot(e2, e2));
+                let (r1, r2) = (dot(r, e1), dot(r, e2));
+                let det = d11 * d22 - d12 * d12;
+                if det <= 0.0 {
+                    continue;
+                }
+                let b1 = (d22 * r1 - d12 * r2) / det;
+                let b2 = (d11 * r2 - d12 * r1) / det;
+                let b0 = 1.0 - b1 - b2;
+                // On the boundary the edge and vertex passes decide.
+                if !(b0 > 0.0 && b1 > 0.0 && b2 > 0.0) {
+                    continue;
+                }
+                if push_out(world, &tri, &[b0, b1, b2], nrm, s, s.thickness - d) {
+                    contacts += 1;
+                }
+            }
+        }
+        contacts
+    }
+}
+
+/// The point of segment p + t e (t in [0, 1]) closest to the convex
+/// obstacle: the root of the derivative d'(t) = n(t) · e, bracketed by
+/// d'(0) = `g0` < 0 < d'(1) = `g1`, by regula falsi with the Illinois
+/// halving. Convexity bounds the error: d(t) − d_min ≤ |d'(t)| |t − t*|, so
+/// it stops when that bound is below `SLOP`. Returns (t, signed distance,
+/// normal) of the closest point evaluated.
+fn closest_along(o: &Obstacle, p: [f64; 3], e: [f64; 3], g0: f64, g1: f64) -> (f64, f64, [f64; 3]) {
+    let (mut t0, mut f0, mut t1, mut f1) = (0.0, g0, 1.0, g1);
+    let mut best = (f64::NAN, f64::INFINITY, [0.0; 3]);
+    let mut last_side = 0i8;
+    for _ in 0..EDGE_SEARCH_ITERS {
+        let mut t = (t0 * f1 - t1 * f0) / (f1 - f0);
+        if !(t > t0 && t < t1) {
+            t = 0.5 * (t0 + t1);
+        }
+        let (d, n) = o.distance(add(p, scale(e, t)));
+        if d < best.1 {
+            best = (t, d, n);
+        }
+        let f = dot(n, e);
+        if f.abs() * (t1 - t0) < SLOP {
+            break;
+        }
+        if f < 0.0 {
+            t0 = t;
+            f0 = f;
+            if last_side == -1 {
+                f1 *= 0.5;
+            }
+            last_side = -1;
+        } else {
+            t1 = t;
+            f1 = f;
+            if last_side == 1 {
+                f0 *= 0.5;
+            }
+            last_side = 1;
+        }
+    }
+    best
+}
+
+/// Moves the contact point Σ c_k x_k (vertices `idx`) by `depth` along `nrm`,
+/// split over the vertices by weight and inverse mass, then applies the
+/// velocity response there. False when every vertex is fixed.
+fn push_out(world: &mut World, idx: &[usize], c: &[f64], nrm: [f64; 3], s: &Surface, depth: f64) -> bool {
+    let im = world.inv_mass();
+    let denom: f64 = idx.iter().zip(c).map(|(&i, &ck)| ck * ck * im[i]).sum();
+    if !(denom > 0.0 && denom.is_finite()) {
+        return false;
+    }
+    let delta = depth / denom;
+    // At most three vertices (a face).
+    let mut moves = [0.0; 3];
+    for (k, (&i, &ck)) in idx.iter().zip(c).enumerate() {
+        moves[k] = ck * im[i] * delta;
+    }
+    for (&i, &m) in idx.iter().zip(&moves) {
+        for j in 0..3 {
+            world.state.x[3 * i + j] += m * nrm[j];
+        }
+    }
+    respond_weighted(world, idx, c, denom, nrm, s);
+    true
+}
+
+/// The response of one vertex touching a surface with normal `nrm`: the
+/// approaching normal velocity is reflected with restitution e, the
+/// tangential one cut by Coulomb friction, |Δv_t| ≤ μ |Δv_n|.
+fn respond_vertex(world: &mut World, i: usize, nrm: [f64; 3], s: &Surface) {
+    // The total velocity: the integrated part plus any prescribed field.
+    let mut v = at(&world.state.w, i);
+    if let Some(f) = &world.drive.field {
+        v = add(v, f.at(&world.state.x[3 * i..3 * i + 3], world.state.t));
+    }
+    if let Some(dv) = response(v, nrm, s) {
+        world.add_external_velocity(i, dv);
+    }
+}
+
+/// The response of the contact point Σ c_k x_k: the change of its
+/// interpolated velocity is `response`'s, split over the vertices as
+/// Δv_k = c_k w_k Δv / Σ c_j² w_j (`denom` = Σ c_j² w_j).
+fn respond_weighted(world: &mut World, idx: &[usize], c: &[f64], denom: f64, nrm: [f64; 3], s: &Surface) {
+    let mut v = [0.0; 3];
+    let mut p = [0.0; 3];
+    for (&i, &ck) in idx.iter().zip(c) {
+        v = add(v, scale(at(&world.state.w, i), ck));
+        p = add(p, scale(at(&world.state.x, i), ck));
+    }
+    if let Some(f) = &world.drive.field {
+        v = add(v, f.at(&p, world.state.t));
+    }
+    let Some(dv) = response(v, nrm, s) else { return };
+    for (&i, &ck) in idx.iter().zip(c) {
+        let wk = ck * world.inv_mass()[i] / denom;
+        if wk > 0.0 {
+            world.add_external_velocity(i, scale(dv, wk));
+        }
+    }
+}
+
+/// Velocity change of a point moving at `v` against a surface with normal
+/// `nrm`, or `None` when it does not approach.
+fn response(v: [f64; 3], nrm: [f64; 3], s: &Surface) -> Option<[f64; 3]> {
+    let vn = dot(v, nrm);
+    if vn >= 0.0 {
+        return None;
+    }
+    // Normal: reflect with restitution. Tangential: Coulomb.
+    let dvn = -(1.0 + s.restitution) * vn;
+    let vt = sub(v, scale(nrm, vn));
+    let vt_len = norm(vt);
+    let f = if vt_len > 0.0 {
+        (s.friction * dvn / vt_len).min(1.0)
+    } else {
+        0.0
+    };
+    Some(sub(scale(nrm, dvn), scale(vt, f)))
+}
