@@ -87,4 +87,65 @@ fn bench(c: &mut Criterion) {
 }
 
 criterion_group!(benches, bench);
-criterion_main!(benches);
+
+// ------------------------------------------------------------------ obstacle edge and face contact
+
+/// Obstacle contact cost (issue 15 item 4) on a settled table cloth
+/// (`scenes/tablecloth.json`, 1 s) and the 32 × 32 sheet draped over a box
+/// turned 45° (400 steps): one `Collider::apply` on the state right after an
+/// integration step (each iteration on a fresh copy of it), with
+/// `edge_contact` off (`vertex_only`) and on (`edge_face`); and one whole
+/// `Session::step_n(1)` (step + contact) either way.
+fn obstacle_contact(c: &mut Criterion) {
+    let ridge = r#"{"name": "ridge", "mesh": {"kind": "grid", "size": [1, 1], "cells": [32, 32]},
+        "material": {"model": "fabric", "k": 100, "m": 0.001, "kappa": 0.2},
+        "drive": {"gravity": [0, 0, -9.81]},
+        "integrator": {"scheme": "verlet", "dt": "auto", "omega_dt": 1.0},
+        "collision": {"thickness": 0.005, "friction": 0.3, "obstacles": [
+            {"kind": "box", "center": [0, 0, -0.25], "half_extents": [0.8, 0.15, 0.15],
+             "axis": [1, 0, 0], "angle_deg": 45}]}}"#;
+    let table_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/tablecloth.json");
+    let table = std::fs::read_to_string(&table_path).expect("scenes/tablecloth.json");
+    let mut g = c.benchmark_group("obstacle_contact");
+    g.sample_size(20);
+    g.measurement_time(std::time::Duration::from_secs(3));
+    g.warm_up_time(std::time::Duration::from_millis(500));
+    for (name, text, settle) in [("tablecloth", table.as_str(), None), ("ridge", ridge, Some(400u64))] {
+        let sc = scene::parse_str(text, name, Path::new(".")).expect("bench scene");
+        let mut s = Session::new(sc);
+        let steps = settle.unwrap_or_else(|| (1.0 / s.world.params().dt).round() as u64);
+        s.step_n(steps);
+        let mut pre = s.world.clone();
+        s.stepper.step(&mut pre);
+        let spec = s.collider.as_ref().expect("collider").spec.clone();
+        for (label, on) in [("vertex_only", false), ("edge_face", true)] {
+            let mut spec = spec.clone();
+            spec.edge_contact = on;
+            let mut collider = drape::collide::Collider::new(&spec, &pre);
+            g.bench_function(BenchmarkId::new(format!("apply/{name}"), label), |b| {
+                b.iter_batched_ref(
+                    || pre.clone(),
+                    |w| collider.apply(w),
+                    criterion::BatchSize::SmallInput,
+                )
+            });
+            let mut w = pre.clone();
+            let n = collider.apply(&mut w);
+            eprintln!(
+                "{name} ({label}): {n} contacts, {} edge and {} face contacts in one apply",
+                collider.last_edge_contacts(),
+                collider.last_face_contacts()
+            );
+            let mut run = Session::new(scene::parse_str(text, name, Path::new(".")).expect("bench scene"));
+            run.collider = Some(drape::collide::Collider::new(&spec, &run.world));
+            run.step_n(steps);
+            g.bench_function(BenchmarkId::new(format!("step/{name}"), label), |b| {
+                b.iter(|| run.step_n(1))
+            });
+        }
+    }
+    g.finish();
+}
+
+criterion_group!(contact_benches, obstacle_contact);
+criterion_main!(benches, contact_benches);

@@ -8,6 +8,7 @@ mod analysis;
 mod auth;
 mod cli;
 mod collision;
+mod contact;
 mod fluid;
 mod fuzz;
 mod implicit;
