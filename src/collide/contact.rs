@@ -36,11 +36,18 @@ use crate::sim::vec3::{add, at, cross, dot, norm, scale, sub};
 const SWEEPS: usize = 4;
 
 /// Iterations of the edge search; it stops earlier once the distance found
-/// is within `SLOP` of the edge's minimum.
+/// is within `SEARCH_TOL` of the edge's minimum.
 const EDGE_SEARCH_ITERS: usize = 40;
+
+/// Accuracy of the edge search, m (far below any thickness).
+const SEARCH_TOL: f64 = 1e-8;
 
 /// Depths below this (m) are round-off of an earlier projection, not contact.
 const SLOP: f64 = 1e-9;
+
+/// A sweep whose deepest edge or face correction is below this fraction of
+/// the thickness ends the sweeps (the correction is still made).
+const RESWEEP: f64 = 1e-3;
 
 /// Obstacle contact with its scratch.
 #[derive(Debug, Clone, Default)]
@@ -57,6 +64,14 @@ pub(crate) struct ObstacleContact {
     pub(crate) last_edge_contacts: usize,
     /// Face contacts of the last `apply` (all sweeps).
     pub(crate) last_face_contacts: usize,
+    /// Sweeps of the edge and face passes run by the last `apply`.
+    pub(crate) last_sweeps: usize,
+    /// Vertices moved by the edge and face passes of this sweep (and a flag
+    /// per vertex): only they need the vertex pass again.
+    touched: Vec<u32>,
+    is_touched: Vec<bool>,
+    /// Deepest edge or face correction of this sweep, m.
+    deepest: f64,
 }
 
 impl ObstacleContact {
@@ -80,6 +95,10 @@ impl ObstacleContact {
             cache: Vec::new(),
             last_edge_contacts: 0,
             last_face_contacts: 0,
+            last_sweeps: 0,
+            touched: Vec::new(),
+            is_touched: Vec::new(),
+            deepest: 0.0,
         }
     }
 
@@ -88,6 +107,7 @@ impl ObstacleContact {
     pub(crate) fn apply(&mut self, spec: &CollisionSpec, world: &mut World) -> usize {
         self.last_edge_contacts = 0;
         self.last_face_contacts = 0;
+        self.last_sweeps = 0;
         if spec.obstacles.is_empty() {
             return 0;
         }
@@ -103,7 +123,11 @@ impl ObstacleContact {
         // Corrections of this pass lengthen edges by at most the thickness.
         let margin = 1.1 * l_max + spec.surfaces.iter().map(|s| s.thickness).fold(0.0, f64::max);
         let mut contacts = self.vertices(spec, world, margin, true);
+        let min_thickness = spec.surfaces.iter().map(|s| s.thickness).fold(f64::INFINITY, f64::min);
+        self.is_touched.resize(world.n_verts(), false);
         for _ in 0..SWEEPS {
+            self.last_sweeps += 1;
+            self.deepest = 0.0;
             let e = self.edges(spec, world);
             let f = self.faces(spec, world);
             self.last_edge_contacts += e;
@@ -111,9 +135,38 @@ impl ObstacleContact {
             if e + f == 0 {
                 break;
             }
-            contacts += e + f + self.vertices(spec, world, margin, true);
+            contacts += e + f + self.revisit(spec, world, margin);
+            if self.deepest <= RESWEEP * min_thickness {
+                break;
+            }
         }
         contacts
+    }
+
+    /// The vertex pass again for the vertices the last sweep moved (the
+    /// others kept their distance and cache); clears the touched list.
+    fn revisit(&mut self, spec: &CollisionSpec, world: &mut World, margin: f64) -> usize {
+        let mut contacts = 0;
+        let touched = std::mem::take(&mut self.touched);
+        for &i in &touched {
+            let i = i as usize;
+            self.is_touched[i] = false;
+            contacts += self.vertex(spec, world, i, margin, true);
+        }
+        self.touched = touched;
+        self.touched.clear();
+        contacts
+    }
+
+    /// Records that `idx` moved in this sweep, `depth` deep.
+    fn touch(&mut self, idx: &[usize], depth: f64) {
+        self.deepest = self.deepest.max(depth);
+        for &i in idx {
+            if !self.is_touched[i] {
+                self.is_touched[i] = true;
+                self.touched.push(i as u32);
+            }
+        }
     }
 
     /// Obstacle contacts of every moving vertex; fills the distance cache
@@ -121,38 +174,49 @@ impl ObstacleContact {
     /// how many. With `fill` false this is exactly the vertex-only contact.
     fn vertices(&mut self, spec: &CollisionSpec, world: &mut World, margin: f64, fill: bool) -> usize {
         let n = world.n_verts();
-        let n_obs = spec.obstacles.len();
         if fill {
             self.cache.clear();
-            self.cache.resize(n * n_obs, [f64::NAN; 4]);
+            self.cache.resize(n * spec.obstacles.len(), [f64::NAN; 4]);
         }
         let mut contacts = 0;
         for i in 0..n {
-            let fixed = world.topo.is_fixed[i];
-            if fixed && !fill {
+            contacts += self.vertex(spec, world, i, margin, fill);
+        }
+        contacts
+    }
+
+    /// Obstacle contacts of vertex `i` (none if fixed); its cache entries
+    /// when `fill`.
+    fn vertex(&mut self, spec: &CollisionSpec, world: &mut World, i: usize, margin: f64, fill: bool) -> usize {
+        let n_obs = spec.obstacles.len();
+        let fixed = world.topo.is_fixed[i];
+        if fixed && !fill {
+            return 0;
+        }
+        let mut contacts = 0;
+        for (k, (o, s)) in spec.obstacles.iter().zip(&spec.surfaces).enumerate() {
+            let p = at(&world.state.x, i);
+            if o.far(p, s.thickness + margin) {
+                if fill {
+                    self.cache[i * n_obs + k] = [f64::NAN; 4];
+                }
                 continue;
             }
-            for (k, (o, s)) in spec.obstacles.iter().zip(&spec.surfaces).enumerate() {
-                let p = at(&world.state.x, i);
-                if o.far(p, s.thickness + margin) {
-                    continue;
-                }
-                let (d, nrm) = o.distance(p);
-                if fill {
-                    // After the projection below a moving vertex sits at
-                    // the thickness, along the same normal.
-                    let d_after = if fixed { d } else { d.max(s.thickness) };
-                    self.cache[i * n_obs + k] = [d_after, nrm[0], nrm[1], nrm[2]];
-                }
-                if fixed || d >= s.thickness {
-                    continue;
-                }
-                contacts += 1;
-                for c in 0..3 {
-                    world.state.x[3 * i + c] += (s.thickness - d) * nrm[c];
-                }
-                respond_vertex(world, i, nrm, s);
+            let (d, nrm) = o.distance(p);
+            if fill {
+                // After the projection below a moving vertex sits at the
+                // thickness, along the same normal.
+                let d_after = if fixed { d } else { d.max(s.thickness) };
+                self.cache[i * n_obs + k] = [d_after, nrm[0], nrm[1], nrm[2]];
             }
+            if fixed || d >= s.thickness {
+                continue;
+            }
+            contacts += 1;
+            for c in 0..3 {
+                world.state.x[3 * i + c] += (s.thickness - d) * nrm[c];
+            }
+            respond_vertex(world, i, nrm, s);
         }
         contacts
     }
@@ -162,7 +226,8 @@ impl ObstacleContact {
     fn edges(&mut self, spec: &CollisionSpec, world: &mut World) -> usize {
         let n_obs = spec.obstacles.len();
         let mut contacts = 0;
-        for &[a, b] in &self.edges {
+        for ei in 0..self.edges.len() {
+            let [a, b] = self.edges[ei];
             let (a, b) = (a as usize, b as usize);
             if world.topo.is_fixed[a] && world.topo.is_fixed[b] {
                 continue;
@@ -199,6 +264,7 @@ impl ObstacleContact {
                     continue;
                 }
                 if push_out(world, &[a, b], &[1.0 - t, t], nrm, s, s.thickness - d) {
+                    self.touch(&[a, b], s.thickness - d);
                     contacts += 1;
                 }
             }
@@ -230,6 +296,19 @@ impl ObstacleContact {
                     continue;
                 }
                 let x = tri.map(|v| at(&world.state.x, v));
+                // 1-Lipschitz: every point of the face is within the longer
+                // of its two edges of each vertex.
+                let l = [
+                    norm(sub(x[1], x[0])),
+                    norm(sub(x[2], x[1])),
+                    norm(sub(x[0], x[2])),
+                ];
+                let bound = (c[0][0] - l[0].max(l[2]))
+                    .max(c[1][0] - l[0].max(l[1]))
+                    .max(c[2][0] - l[1].max(l[2]));
+                if bound >= s.thickness {
+                    continue;
+                }
                 let (e1, e2) = (sub(x[1], x[0]), sub(x[2], x[0]));
                 let m = cross(e1, e2);
                 let m_len = norm(m);
@@ -264,6 +343,7 @@ impl ObstacleContact {
                     continue;
                 }
                 if push_out(world, &tri, &[b0, b1, b2], nrm, s, s.thickness - d) {
+                    self.touch(&tri, s.thickness - d);
                     contacts += 1;
                 }
             }
@@ -276,7 +356,7 @@ impl ObstacleContact {
 /// obstacle: the root of the derivative d'(t) = n(t) · e, bracketed by
 /// d'(0) = `g0` < 0 < d'(1) = `g1`, by regula falsi with the Illinois
 /// halving. Convexity bounds the error: d(t) − d_min ≤ |d'(t)| |t − t*|, so
-/// it stops when that bound is below `SLOP`. Returns (t, signed distance,
+/// it stops when that bound is below `SEARCH_TOL`. Returns (t, signed distance,
 /// normal) of the closest point evaluated.
 fn closest_along(o: &Obstacle, p: [f64; 3], e: [f64; 3], g0: f64, g1: f64) -> (f64, f64, [f64; 3]) {
     let (mut t0, mut f0, mut t1, mut f1) = (0.0, g0, 1.0, g1);
@@ -292,7 +372,7 @@ fn closest_along(o: &Obstacle, p: [f64; 3], e: [f64; 3], g0: f64, g1: f64) -> (f
             best = (t, d, n);
         }
         let f = dot(n, e);
-        if f.abs() * (t1 - t0) < SLOP {
+        if f.abs() * (t1 - t0) < SEARCH_TOL {
             break;
         }
         if f < 0.0 {

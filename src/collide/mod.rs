@@ -102,6 +102,12 @@ impl Collider {
         self.obstacle_contact.last_edge_contacts
     }
 
+    /// Sweeps of the obstacle edge and face passes run by the last `apply`
+    /// (0 when edge contact is off or every obstacle is a plane).
+    pub fn last_obstacle_sweeps(&self) -> usize {
+        self.obstacle_contact.last_sweeps
+    }
+
     /// Obstacle contacts of cloth face interiors (against corners and
     /// tangent points) resolved by the last `apply`, over all its sweeps.
     pub fn last_face_contacts(&self) -> usize {

@@ -53,10 +53,29 @@ fn ellipse_closest_quadrant(e0: f64, e1: f64, y0: f64, y1: f64) -> [f64; 2] {
             }
             let r0 = (e0 / e1) * (e0 / e1);
             let n0 = r0 * z0;
-            // The root s of (n0/(s + r0))² + (z1/(s + 1))² = 1 lies in [s0, s1].
-            let mut s0 = z1 - 1.0;
+            // The root s of F(s) = (n0/(s + r0))² + (z1/(s + 1))² − 1 = 0
+            // lies in [s0, s1]: F ≥ each term minus 1, so both z1 − 1 and
+            // n0 − r0 are below it.
+            let mut s0 = (z1 - 1.0).max(n0 - r0);
             let mut s1 = if g < 0.0 { 0.0 } else { n0.hypot(z1) - 1.0 };
+            // F is convex and decreasing on s > −1, so Newton from the lower
+            // bound climbs monotonically to the root without overshooting
+            // (the tangent lies below F); quadratic near it. A handful of
+            // steps replace the ~60 bisections (profiled: the rim contact
+            // spent most of its time here). Bisection stays as the fallback.
             let mut s = s0;
+            for _ in 0..64 {
+                let a = n0 / (s + r0);
+                let b = z1 / (s + 1.0);
+                let f = a * a + b * b - 1.0;
+                let df = -2.0 * (a * a / (s + r0) + b * b / (s + 1.0));
+                let next = s - f / df;
+                if f <= 0.0 || !(next > s) {
+                    return [r0 * y0 / (s + r0), y1 / (s + 1.0)];
+                }
+                s = next.min(s1);
+            }
+            s0 = s;
             for _ in 0..200 {
                 s = 0.5 * (s0 + s1);
                 if s == s0 || s == s1 {

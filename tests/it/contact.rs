@@ -292,10 +292,12 @@ fn drape_on_ridge(edge_contact: bool) -> (f64, f64, usize, usize, f64) {
     let tb = TestBox::of(&s.collider.as_ref().unwrap().spec.obstacles[0]);
     let (mut worst_vertex, mut worst_face) = (f64::INFINITY, f64::INFINITY);
     let (mut edges, mut faces) = (0, 0);
+    let mut sweeps = [0usize; 5];
     for step in 0..400 {
         let rep = s.step_n(1);
         assert!(rep.stable, "unstable at step {step}");
         let c = s.collider.as_ref().unwrap();
+        sweeps[c.last_obstacle_sweeps().min(4)] += 1;
         edges += c.last_edge_contacts();
         faces += c.last_face_contacts();
         let (v, f) = ridge_distances(&s, &tb);
@@ -303,6 +305,7 @@ fn drape_on_ridge(edge_contact: bool) -> (f64, f64, usize, usize, f64) {
         worst_face = worst_face.min(f);
     }
     let lo = drape::sim::mesh::bounds_of(&s.world.state.x).0;
+    println!("ridge (edge contact {edge_contact}): steps by sweeps run (0..=4): {sweeps:?}");
     (worst_vertex, worst_face, edges, faces, lo[2])
 }
 
