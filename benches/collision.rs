@@ -110,7 +110,10 @@ fn obstacle_contact(c: &mut Criterion) {
     g.sample_size(20);
     g.measurement_time(std::time::Duration::from_secs(3));
     g.warm_up_time(std::time::Duration::from_millis(500));
-    for (name, text, settle) in [("tablecloth", table.as_str(), None), ("ridge", ridge, Some(400u64))] {
+    for (name, text, settle) in [
+        ("tablecloth", table.as_str(), None),
+        ("ridge", ridge, Some(400u64)),
+    ] {
         let sc = scene::parse_str(text, name, Path::new(".")).expect("bench scene");
         let mut s = Session::new(sc);
         let steps = settle.unwrap_or_else(|| (1.0 / s.world.params().dt).round() as u64);

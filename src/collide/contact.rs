@@ -76,7 +76,10 @@ pub(crate) struct ObstacleContact {
 
 impl ObstacleContact {
     pub(crate) fn new(spec: &CollisionSpec, world: &World) -> Self {
-        let curved = spec.obstacles.iter().any(|o| !matches!(o, Obstacle::Plane { .. }));
+        let curved = spec
+            .obstacles
+            .iter()
+            .any(|o| !matches!(o, Obstacle::Plane { .. }));
         let mut edges: Vec<[u32; 2]> = Vec::new();
         if spec.edge_contact && curved {
             edges = world
@@ -123,7 +126,11 @@ impl ObstacleContact {
         // Corrections of this pass lengthen edges by at most the thickness.
         let margin = 1.1 * l_max + spec.surfaces.iter().map(|s| s.thickness).fold(0.0, f64::max);
         let mut contacts = self.vertices(spec, world, margin, true);
-        let min_thickness = spec.surfaces.iter().map(|s| s.thickness).fold(f64::INFINITY, f64::min);
+        let min_thickness = spec
+            .surfaces
+            .iter()
+            .map(|s| s.thickness)
+            .fold(f64::INFINITY, f64::min);
         self.is_touched.resize(world.n_verts(), false);
         for _ in 0..SWEEPS {
             self.last_sweeps += 1;
@@ -187,7 +194,14 @@ impl ObstacleContact {
 
     /// Obstacle contacts of vertex `i` (none if fixed); its cache entries
     /// when `fill`.
-    fn vertex(&mut self, spec: &CollisionSpec, world: &mut World, i: usize, margin: f64, fill: bool) -> usize {
+    fn vertex(
+        &mut self,
+        spec: &CollisionSpec,
+        world: &mut World,
+        i: usize,
+        margin: f64,
+        fill: bool,
+    ) -> usize {
         let n_obs = spec.obstacles.len();
         let fixed = world.topo.is_fixed[i];
         if fixed && !fill {

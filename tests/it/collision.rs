@@ -772,9 +772,22 @@ fn table_cloth_settles_symmetric_with_area_kept() {
     );
     // It draped: the overhang hangs well below the table top.
     assert!(lo[2] < -0.2, "the cloth did not drape: lowest point {}", lo[2]);
+    // It came down onto the table: the cloth over the top rests at the
+    // thickness above it (z = -0.015). Not the highest point: with edge and
+    // face contact holding the cloth off the rim, folds along the diagonals
+    // stand up to about 2.5 cm above the top face (+0.004 m).
+    let mut over_top: Vec<f64> = (0..s.world.n_verts())
+        .filter(|&i| {
+            let p0 = pos(&s.world.initial.x, i);
+            (p0[0] / 0.6).powi(2) + (p0[1] / 0.4).powi(2) < 0.64
+        })
+        .map(|i| x[3 * i + 2])
+        .collect();
+    over_top.sort_by(f64::total_cmp);
+    let median = over_top[over_top.len() / 2];
     assert!(
-        hi[2] < 0.0,
-        "the cloth did not come down onto the table: highest point {}",
+        median < -0.01 && hi[2] < 0.02,
+        "the cloth did not come down onto the table: median height over the top {median}, highest point {}",
         hi[2]
     );
 }

@@ -206,10 +206,7 @@ fn sampled_triangle_distance(o: &Obstacle, t: [[f64; 3]; 3], n: usize) -> f64 {
     for i in 0..=n {
         for j in 0..=n - i {
             let (b1, b2) = (i as f64 / n as f64, j as f64 / n as f64);
-            let p = add(
-                add(scale(t[0], 1.0 - b1 - b2), scale(t[1], b1)),
-                scale(t[2], b2),
-            );
+            let p = add(add(scale(t[0], 1.0 - b1 - b2), scale(t[1], b1)), scale(t[2], b2));
             d = d.min(o.distance(p).0);
         }
     }
@@ -233,7 +230,11 @@ fn exact_triangle_box_distance_matches_dense_sampling() {
     let mut rng = crate::common::Rng(11);
     let (mut overlaps, mut apart) = (0, 0);
     for _ in 0..300 {
-        let c = [0.1 + rng.range(-0.6, 0.6), -0.2 + rng.range(-0.5, 0.5), 0.3 + rng.range(-0.4, 0.4)];
+        let c = [
+            0.1 + rng.range(-0.6, 0.6),
+            -0.2 + rng.range(-0.5, 0.5),
+            0.3 + rng.range(-0.4, 0.4),
+        ];
         let t = [0, 1, 2].map(|_| add(c, [rng.signed() * 0.2, rng.signed() * 0.2, rng.signed() * 0.2]));
         let exact = tb.triangle_distance(t);
         let sampled = sampled_triangle_distance(&b, t, 60);
@@ -245,9 +246,15 @@ fn exact_triangle_box_distance_matches_dense_sampling() {
         // Sampling spacing ≤ 0.4 √2 / 60: the sampled least distance is at
         // most that much above the exact one, never below it.
         assert!(sampled >= exact - 1e-12, "sampled {sampled} below exact {exact}");
-        assert!(sampled - exact <= 0.01, "exact {exact} far below sampled {sampled}");
+        assert!(
+            sampled - exact <= 0.01,
+            "exact {exact} far below sampled {sampled}"
+        );
     }
-    assert!(overlaps > 20 && apart > 20, "{overlaps} overlapping, {apart} apart");
+    assert!(
+        overlaps > 20 && apart > 20,
+        "{overlaps} overlapping, {apart} apart"
+    );
 }
 
 // ------------------------------------------------------------------ scenes
@@ -317,9 +324,15 @@ fn a_sheet_on_a_ridge_keeps_every_face_point_outside_the_thickness() {
         "ridge, edge contact on: least vertex distance {vertex:.6} m, least face distance {face:.6} m \
          (thickness {h}), {edges} edge and {faces} face contacts over 400 steps, lowest z {lowest:.3} m"
     );
-    assert!(lowest < -0.1, "the sheet did not drape over the ridge: lowest z {lowest}");
+    assert!(
+        lowest < -0.1,
+        "the sheet did not drape over the ridge: lowest z {lowest}"
+    );
     assert!(edges > 0, "no edge ever touched the ridge");
-    assert!(vertex >= h - 1e-9, "a vertex came {vertex} m from the box (thickness {h})");
+    assert!(
+        vertex >= h - 1e-9,
+        "a vertex came {vertex} m from the box (thickness {h})"
+    );
     assert!(
         face >= 0.98 * h,
         "a face came {face} m from the box at some step (thickness {h}; negative: it cut in)"
@@ -406,10 +419,16 @@ fn a_table_cloth_keeps_its_faces_off_the_rim_and_top() {
     assert!(edges > 0, "no edge touched the rim");
     assert!(vertex >= h - 1e-9, "a vertex came {vertex} m from the table");
     // Dense sampling (24 × 24 per face), its own error ≤ ~1e-5 m here.
-    assert!(face >= 0.98 * h, "a face came {face} m from the table (thickness {h})");
+    assert!(
+        face >= 0.98 * h,
+        "a face came {face} m from the table (thickness {h})"
+    );
     // Without the edge contact the rim cuts into the coarse cloth: the
     // check above can fail.
-    assert!(face_off < 0.5 * h, "the rim did not reach into the faces without edge contact: {face_off}");
+    assert!(
+        face_off < 0.5 * h,
+        "the rim did not reach into the faces without edge contact: {face_off}"
+    );
 }
 
 // ------------------------------------------------------------------ harmless where nothing straddles
@@ -445,11 +464,17 @@ fn edge_contact_changes_no_bit_where_no_edge_straddles_a_feature() {
         };
         let (x_on, w_on, contacts, other) = run(true);
         let (x_off, w_off, contacts_off, _) = run(false);
-        assert!(contacts > 1000, "{obstacle}: the sheet barely touched ({contacts} contacts)");
+        assert!(
+            contacts > 1000,
+            "{obstacle}: the sheet barely touched ({contacts} contacts)"
+        );
         assert_eq!(other, 0, "{obstacle}: edge or face contacts on a flat face");
         assert_eq!(contacts, contacts_off, "{obstacle}");
         let same = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(p, q)| p.to_bits() == q.to_bits());
-        assert!(same(&x_on, &x_off) && same(&w_on, &w_off), "{obstacle}: runs differ");
+        assert!(
+            same(&x_on, &x_off) && same(&w_on, &w_off),
+            "{obstacle}: runs differ"
+        );
     }
 }
 
@@ -469,20 +494,37 @@ fn edge_contact_is_validated_naming_the_field() {
             "collision.edge_contact",
             "bool",
         ),
-        (r#"{"edge_contact": 1, "obstacles": [{"kind": "plane"}]}"#, "collision.edge_contact", "bool"),
+        (
+            r#"{"edge_contact": 1, "obstacles": [{"kind": "plane"}]}"#,
+            "collision.edge_contact",
+            "bool",
+        ),
         (r#"{"edge_contact": true}"#, "collision.edge_contact", "obstacles"),
         (r#"{"edge_contacts": true}"#, "collision", "edge_contacts"),
     ] {
         let e = parse(block).expect_err(block);
-        assert!(e.field.starts_with(field), "{block}: field '{}' (wanted {field}): {e}", e.field);
-        assert!(e.to_string().contains(word), "{block}: '{e}' does not say '{word}'");
+        assert!(
+            e.field.starts_with(field),
+            "{block}: field '{}' (wanted {field}): {e}",
+            e.field
+        );
+        assert!(
+            e.to_string().contains(word),
+            "{block}: '{e}' does not say '{word}'"
+        );
         assert!(e.to_string().starts_with("bad.json: "), "{e}");
     }
     // The default is on; false and true parse.
     for (block, on) in [
         (r#"{"obstacles": [{"kind": "plane"}]}"#, true),
-        (r#"{"edge_contact": false, "obstacles": [{"kind": "plane"}]}"#, false),
-        (r#"{"edge_contact": true, "obstacles": [{"kind": "plane"}]}"#, true),
+        (
+            r#"{"edge_contact": false, "obstacles": [{"kind": "plane"}]}"#,
+            false,
+        ),
+        (
+            r#"{"edge_contact": true, "obstacles": [{"kind": "plane"}]}"#,
+            true,
+        ),
     ] {
         let sc = parse(block).unwrap_or_else(|e| panic!("{block}: {e}"));
         assert_eq!(sc.collision.unwrap().edge_contact, on, "{block}");
