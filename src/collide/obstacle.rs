@@ -70,7 +70,7 @@ fn ellipse_closest_quadrant(e0: f64, e1: f64, y0: f64, y1: f64) -> [f64; 2] {
                 let f = a * a + b * b - 1.0;
                 let df = -2.0 * (a * a / (s + r0) + b * b / (s + 1.0));
                 let next = s - f / df;
-                if f <= 0.0 || !(next > s) {
+                if f <= 0.0 || next.is_nan() || next <= s {
                     return [r0 * y0 / (s + r0), y1 / (s + 1.0)];
                 }
                 s = next.min(s1);
