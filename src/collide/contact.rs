@@ -39,8 +39,12 @@ const SWEEPS: usize = 4;
 /// is within `SEARCH_TOL` of the edge's minimum.
 const EDGE_SEARCH_ITERS: usize = 40;
 
-/// Accuracy of the edge search, m (far below any thickness).
-const SEARCH_TOL: f64 = 1e-8;
+/// Accuracy of the edge search, m (10⁻³ of a millimetre thickness).
+const SEARCH_TOL: f64 = 1e-6;
+
+/// First step of a warm-started edge search away from the last parameter
+/// (a fraction of the edge).
+const WARM_STEP: f64 = 1.0 / 32.0;
 
 /// Depths below this (m) are round-off of an earlier projection, not contact.
 const SLOP: f64 = 1e-9;
@@ -56,6 +60,9 @@ pub(crate) struct ObstacleContact {
     /// off or every obstacle is a plane (a plane's distance is linear, so
     /// edges and faces are never closer than their vertices).
     edges: Vec<[u32; 2]>,
+    /// Per edge and obstacle: parameter of the closest point found by the
+    /// last search (NaN before the first), the next search's warm start.
+    warm: Vec<f64>,
     /// Per vertex and obstacle: distance after the vertex pass and normal
     /// (d = NaN when the vertex is certainly farther than the thickness plus
     /// the longest edge, so no edge or face through it can touch).
@@ -94,6 +101,7 @@ impl ObstacleContact {
             edges.dedup();
         }
         Self {
+            warm: vec![f64::NAN; edges.len() * spec.obstacles.len()],
             edges,
             cache: Vec::new(),
             last_edge_contacts: 0,
@@ -273,8 +281,13 @@ impl ObstacleContact {
                 if (ca[0] + t_x * ga).max(cb[0] + (1.0 - t_x) * gb) >= s.thickness {
                     continue;
                 }
-                let (t, d, nrm) = closest_along(o, pa, e, ga, -gb);
-                if d >= s.thickness - SLOP || !(t > 0.0 && t < 1.0) {
+                let w = ei * n_obs + k;
+                let hit = closest_along(o, pa, e, [ga, -gb], self.warm[w], s.thickness - SLOP);
+                if hit.t.is_finite() {
+                    self.warm[w] = hit.t;
+                }
+                let (t, d, nrm) = (hit.t, hit.d, hit.n);
+                if !hit.within || d >= s.thickness - SLOP || !(t > 0.0 && t < 1.0) {
                     continue;
                 }
                 if push_out(world, &[a, b], &[1.0 - t, t], nrm, s, s.thickness - d) {
@@ -366,43 +379,117 @@ impl ObstacleContact {
     }
 }
 
+/// One end of the search bracket: parameter, derivative n · e (the true
+/// one, for the bound, and the Illinois-weighted one, for the interpolation)
+/// and distance (NaN while it is the edge's cached end, not yet evaluated
+/// in this search).
+#[derive(Clone, Copy)]
+struct End {
+    t: f64,
+    slope: f64,
+    weighted: f64,
+    d: f64,
+}
+
+/// What an edge search found.
+struct EdgeHit {
+    /// Parameter of the closest point evaluated (the warm start of the next
+    /// search of this edge).
+    t: f64,
+    /// Signed distance and normal there.
+    d: f64,
+    n: [f64; 3],
+    /// False when convexity proved the whole edge at least `limit` away.
+    within: bool,
+}
+
 /// The point of segment p + t e (t in [0, 1]) closest to the convex
 /// obstacle: the root of the derivative d'(t) = n(t) · e, bracketed by
-/// d'(0) = `g0` < 0 < d'(1) = `g1`, by regula falsi with the Illinois
-/// halving. Convexity bounds the error: d(t) − d_min ≤ |d'(t)| |t − t*|, so
-/// it stops when that bound is below `SEARCH_TOL`. Returns (t, signed distance,
-/// normal) of the closest point evaluated.
-fn closest_along(o: &Obstacle, p: [f64; 3], e: [f64; 3], g0: f64, g1: f64) -> (f64, f64, [f64; 3]) {
-    let (mut t0, mut f0, mut t1, mut f1) = (0.0, g0, 1.0, g1);
-    let mut best = (f64::NAN, f64::INFINITY, [0.0; 3]);
+/// d'(0) = `g0` < 0 < d'(1) = `g1`. With a warm start `warm` in (0, 1) (the
+/// last search's result; t barely moves between steps) it first probes
+/// there and steps outwards by `WARM_STEP`, doubling, until the root is
+/// bracketed by two evaluated points; then regula falsi with the Illinois
+/// halving. Once both bracket ends are evaluated, convexity puts the edge's
+/// minimum above the tangents' intersection: the search stops when that bound
+/// is within `SEARCH_TOL` of the best distance found, or reports no contact
+/// (`within` false) when the bound is at least `limit`. It also stops when
+/// |d'(t)| (t₁ − t₀) < `SEARCH_TOL` (d(t) − d_min ≤ |d'(t)| |t − t*|).
+fn closest_along(o: &Obstacle, p: [f64; 3], e: [f64; 3], g: [f64; 2], warm: f64, limit: f64) -> EdgeHit {
+    let mut lo = End {
+        t: 0.0,
+        slope: g[0],
+        weighted: g[0],
+        d: f64::NAN,
+    };
+    let mut hi = End {
+        t: 1.0,
+        slope: g[1],
+        weighted: g[1],
+        d: f64::NAN,
+    };
+    let mut best = EdgeHit {
+        t: f64::NAN,
+        d: f64::INFINITY,
+        n: [0.0; 3],
+        within: true,
+    };
+    let mut next = (warm > 0.0 && warm < 1.0).then_some(warm);
+    let mut step = WARM_STEP;
     let mut last_side = 0i8;
     for _ in 0..EDGE_SEARCH_ITERS {
-        let mut t = (t0 * f1 - t1 * f0) / (f1 - f0);
-        if !(t > t0 && t < t1) {
-            t = 0.5 * (t0 + t1);
-        }
+        let t = match next.take() {
+            Some(t) if t > lo.t && t < hi.t => t,
+            _ => {
+                let t = (lo.t * hi.weighted - hi.t * lo.weighted) / (hi.weighted - lo.weighted);
+                if t > lo.t && t < hi.t { t } else { 0.5 * (lo.t + hi.t) }
+            }
+        };
         let (d, n) = o.distance(add(p, scale(e, t)));
-        if d < best.1 {
-            best = (t, d, n);
+        if d < best.d {
+            best = EdgeHit { t, d, n, within: true };
         }
         let f = dot(n, e);
-        if f.abs() * (t1 - t0) < SEARCH_TOL {
+        if f.abs() * (hi.t - lo.t) < SEARCH_TOL {
             break;
         }
+        let warming = lo.d.is_nan() || hi.d.is_nan();
+        let end = End {
+            t,
+            slope: f,
+            weighted: f,
+            d,
+        };
         if f < 0.0 {
-            t0 = t;
-            f0 = f;
+            lo = end;
             if last_side == -1 {
-                f1 *= 0.5;
+                hi.weighted *= 0.5;
             }
             last_side = -1;
         } else {
-            t1 = t;
-            f1 = f;
+            hi = end;
             if last_side == 1 {
-                f0 *= 0.5;
+                lo.weighted *= 0.5;
             }
             last_side = 1;
+        }
+        if warming && warm > 0.0 && warm < 1.0 {
+            // Towards the root, by a growing step.
+            next = Some(if f < 0.0 { t + step } else { t - step });
+            step *= 2.0;
+            last_side = 0;
+        }
+        if lo.d.is_nan() || hi.d.is_nan() {
+            continue;
+        }
+        // d ≥ max(d₀ + s₀ (t − t₀), d₁ + s₁ (t − t₁)) on the bracket.
+        let t_x = ((hi.d - lo.d + lo.slope * lo.t - hi.slope * hi.t) / (lo.slope - hi.slope)).clamp(lo.t, hi.t);
+        let bound = (lo.d + lo.slope * (t_x - lo.t)).max(hi.d + hi.slope * (t_x - hi.t));
+        if bound >= limit {
+            best.within = false;
+            break;
+        }
+        if best.d - bound < SEARCH_TOL {
+            break;
         }
     }
     best
