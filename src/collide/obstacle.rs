@@ -53,10 +53,29 @@ fn ellipse_closest_quadrant(e0: f64, e1: f64, y0: f64, y1: f64) -> [f64; 2] {
             }
             let r0 = (e0 / e1) * (e0 / e1);
             let n0 = r0 * z0;
-            // The root s of (n0/(s + r0))² + (z1/(s + 1))² = 1 lies in [s0, s1].
-            let mut s0 = z1 - 1.0;
+            // The root s of F(s) = (n0/(s + r0))² + (z1/(s + 1))² − 1 = 0
+            // lies in [s0, s1]: F ≥ each term minus 1, so both z1 − 1 and
+            // n0 − r0 are below it.
+            let mut s0 = (z1 - 1.0).max(n0 - r0);
             let mut s1 = if g < 0.0 { 0.0 } else { n0.hypot(z1) - 1.0 };
+            // F is convex and decreasing on s > −1, so Newton from the lower
+            // bound climbs monotonically to the root without overshooting
+            // (the tangent lies below F); quadratic near it. A handful of
+            // steps replace the ~60 bisections (profiled: the rim contact
+            // spent most of its time here). Bisection stays as the fallback.
             let mut s = s0;
+            for _ in 0..64 {
+                let a = n0 / (s + r0);
+                let b = z1 / (s + 1.0);
+                let f = a * a + b * b - 1.0;
+                let df = -2.0 * (a * a / (s + r0) + b * b / (s + 1.0));
+                let next = s - f / df;
+                if f <= 0.0 || next.is_nan() || next <= s {
+                    return [r0 * y0 / (s + r0), y1 / (s + 1.0)];
+                }
+                s = next.min(s1);
+            }
+            s0 = s;
             for _ in 0..200 {
                 s = 0.5 * (s0 + s1);
                 if s == s0 || s == s1 {
@@ -213,6 +232,62 @@ impl Obstacle {
                     || (p[1] - center[1]).abs() > semi_axes[1] + margin
                     || p[2] > center[2] + margin
                     || p[2] < center[2] - height - margin
+            }
+        }
+    }
+}
+
+impl Obstacle {
+    /// Support point of the solid in unit direction `n`: a point of the
+    /// obstacle farthest along `n` (argmax of n · x over the solid), or
+    /// `None` for a plane (unbounded). A cloth face with outward normal `n`
+    /// comes closest to the convex solid at the projection of this point onto
+    /// its plane, when that projection falls inside the face: the box's
+    /// corners, the sphere's and the rounded rim's tangent points.
+    pub fn support(&self, n: [f64; 3]) -> Option<[f64; 3]> {
+        match *self {
+            Obstacle::Plane { .. } => None,
+            Obstacle::Sphere { center, radius } => Some(add(center, scale(n, radius))),
+            Obstacle::Box {
+                center,
+                half_extents,
+                axes,
+            } => {
+                let mut s = center;
+                for k in 0..3 {
+                    s = add(s, scale(axes[k], sign(dot(n, axes[k])) * half_extents[k]));
+                }
+                Some(s)
+            }
+            Obstacle::EllipticTable {
+                center,
+                semi_axes: [a, b],
+                height,
+                rim_radius: rim,
+            } => {
+                // The table is the inset solid (the ellipse's inner parallel
+                // curve at distance `rim`, extruded over the slab shrunk by
+                // `rim`) swept by a ball of radius `rim` (valid since
+                // rim < b²/a, checked by the scene validation): its support
+                // point is the inset solid's plus rim · n. The ellipse's
+                // support point along the unit horizontal u is
+                // (a² u_x, b² u_y) / sqrt(a² u_x² + b² u_y²), the inner
+                // curve's that minus rim · u.
+                let l = n[0].hypot(n[1]);
+                let (mut sx, mut sy) = (center[0], center[1]);
+                if l > 0.0 {
+                    let (ux, uy) = (n[0] / l, n[1] / l);
+                    let h = (a * a * ux * ux + b * b * uy * uy).sqrt();
+                    sx += a * a * ux / h - rim * ux;
+                    sy += b * b * uy / h - rim * uy;
+                }
+                let z_mid = center[2] - 0.5 * height;
+                let sz = if n[2] == 0.0 {
+                    z_mid
+                } else {
+                    z_mid + sign(n[2]) * (0.5 * height - rim)
+                };
+                Some(add([sx, sy, sz], scale(n, rim)))
             }
         }
     }
