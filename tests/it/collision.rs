@@ -798,20 +798,38 @@ fn table_cloth_settles_symmetric(sc: Scene) {
     // z = 0, is no test of that: it is the crest of a buckle on the table
     // near the rim at x ≈ −0.45 m, 1.4 cm above the resting layer without
     // self-collision and 1.6 cm with it, i.e. at z = +0.8 mm.)
+    // With self-collision and edge contact a few of them ride on small
+    // buckles of the cloth over the top (a vertex 3 mm up was seen), so the
+    // test takes the distribution: none below the rest height by more than
+    // 1 mm (that would be in the table), the median at the rest height within
+    // 1 mm, 90 % of them within 2 mm and none more than 1 cm up.
     let (top, thick) = (-0.02, 0.005);
-    let mut n_inner = 0;
-    for i in 0..s.world.n_verts() {
-        let p0 = pos(&s.world.initial.x, i);
-        if (p0[0] / 0.6).powi(2) + (p0[1] / 0.4).powi(2) < 0.5 {
-            n_inner += 1;
-            let z = x[3 * i + 2];
-            assert!(
-                (z - (top + thick)).abs() < 2e-3,
-                "vertex {i} (started at {p0:?}) is not on the table top: z = {z}"
-            );
-        }
-    }
+    let rest = top + thick;
+    let mut inner: Vec<f64> = (0..s.world.n_verts())
+        .filter(|&i| {
+            let p0 = pos(&s.world.initial.x, i);
+            (p0[0] / 0.6).powi(2) + (p0[1] / 0.4).powi(2) < 0.5
+        })
+        .map(|i| x[3 * i + 2] - rest)
+        .collect();
+    inner.sort_by(f64::total_cmp);
+    let n_inner = inner.len();
     assert!(n_inner > 100, "only {n_inner} vertices over the table");
+    let (lowest, median, highest) = (inner[0], inner[n_inner / 2], inner[n_inner - 1]);
+    let near = inner.iter().filter(|d| d.abs() < 2e-3).count();
+    let summary = format!(
+        "heights over the rest height z = {rest}: lowest {lowest:.2e}, median {median:.2e}, highest {highest:.2e}, {near} of {n_inner} within 2 mm"
+    );
+    assert!(lowest > -1e-3, "a vertex sinks into the table top: {summary}");
+    assert!(
+        median.abs() < 1e-3,
+        "the cloth does not rest on the top: {summary}"
+    );
+    assert!(
+        10 * near >= 9 * n_inner,
+        "the cloth over the top is not flat: {summary}"
+    );
+    assert!(highest < 1e-2, "a vertex over the top stands far up: {summary}");
     assert!(
         hi[2] < 0.02,
         "a part of the cloth is far above the table: highest point {}",
