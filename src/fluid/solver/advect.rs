@@ -12,7 +12,7 @@
 //! foot and the bounds are kept per node (`AdvRecord`) between the passes,
 //! in scratch owned by [`Fluid`], so nothing allocates.
 
-use super::grid::{Grid, Lattice};
+use super::grid::{Grid, Lattice, sample_velocity};
 use super::{Advection, Fluid};
 
 /// What the MacCormack correction needs of the forward pass at one node:
@@ -41,11 +41,29 @@ struct Field<'a> {
 impl Field<'_> {
     #[inline(always)]
     fn velocity(&self, x: [f64; 3]) -> [f64; 3] {
-        [
-            self.lat[0].sample(self.vel[0], x),
-            self.lat[1].sample(self.vel[1], x),
-            self.lat[2].sample(self.vel[2], x),
-        ]
+        sample_velocity(self.lat, self.vel, x)
+    }
+
+    /// The velocity at node `idx` (flat index `id`) of component c, what
+    /// [`Field::velocity`] gives there (to rounding) without interpolating:
+    /// the own component is the node's value; each other component d is
+    /// the mean of its 4 nodes around the face, two along d and two along
+    /// c, the latter clamped to the box as the trilinear sample clamps
+    /// them (on a box face along c the face's own layer).
+    #[inline(always)]
+    fn at_node(&self, g: &Grid, c: usize, idx: [usize; 3], id: usize) -> [f64; 3] {
+        let mut u = [0.0; 3];
+        u[c] = self.vel[c][id];
+        for d in [(c + 1) % 3, (c + 2) % 3] {
+            let e = 3 - c - d;
+            let s = g.strides(d);
+            let v = self.vel[d];
+            let row = idx[d] * s[d] + idx[e] * s[e];
+            let lo = row + idx[c].saturating_sub(1) * s[c];
+            let hi = row + idx[c].min(g.n[c] - 1) * s[c];
+            u[d] = 0.25 * ((v[lo] + v[hi]) + (v[lo + s[d]] + v[hi + s[d]]));
+        }
+        u
     }
 }
 
@@ -91,8 +109,9 @@ fn forward_slab(
                     continue;
                 }
                 let x = [ox + g.h * i as f64, y, z];
-                // RK2 midpoint back-trace; u1 is shared with the forward trace.
-                let u1 = field.velocity(x);
+                // RK2 midpoint back-trace; u1, the velocity at the node
+                // itself, is shared with the forward trace.
+                let u1 = field.at_node(g, c, [i, j, k0 + kl], id);
                 let ub = field.velocity(axpy(x, -0.5 * dt, u1));
                 let xb = axpy(x, -dt, ub);
                 let (v, lo, hi) = lat.sample_range(src, xb);
@@ -312,6 +331,36 @@ mod tests {
                 .zip(&want[c])
                 .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
             assert!(err < 1e-12, "component {c}: max difference {err:e}");
+        }
+    }
+
+    /// The node velocity by face means is the trilinear sample at the node,
+    /// on every node of every component, box faces included.
+    #[test]
+    fn node_velocity_is_the_sample_at_the_node() {
+        let fluid = swirl([4, 3, 5]);
+        let g = fluid.g;
+        let lat = [Lattice::new(&g, 0), Lattice::new(&g, 1), Lattice::new(&g, 2)];
+        let field = Field {
+            lat: &lat,
+            vel: [&fluid.vel[0], &fluid.vel[1], &fluid.vel[2]],
+        };
+        for c in 0..3 {
+            let d = g.dims[c];
+            let s = g.strides(c);
+            for k in 0..d[2] {
+                for j in 0..d[1] {
+                    for i in 0..d[0] {
+                        let id = i + j * s[1] + k * s[2];
+                        let got = field.at_node(&g, c, [i, j, k], id);
+                        let want = velocity_at(&g, &fluid.vel, g.node_pos(c, [i, j, k]));
+                        for e in 0..3 {
+                            let err = (got[e] - want[e]).abs();
+                            assert!(err < 1e-13, "c {c} node {:?} comp {e}: {err:e}", [i, j, k]);
+                        }
+                    }
+                }
+            }
         }
     }
 

@@ -108,6 +108,14 @@ impl Lattice {
         [0, 1, 2].map(|d| g.origin[d] + g.h * self.off[d])
     }
 
+    /// Lower stencil index and blend weight of coordinate `xd` along axis d.
+    #[inline(always)]
+    fn axis(&self, d: usize, xd: f64) -> (usize, f64) {
+        let q = (xd * self.inv_h - self.shift[d]).clamp(0.0, self.top[d]);
+        let f = q.floor().min(self.base_max[d]);
+        (f as usize, q - f)
+    }
+
     /// The 8 stencil values around `x` (x fastest, then y, then z) and the
     /// blend weights along each axis.
     #[inline(always)]
@@ -115,16 +123,20 @@ impl Lattice {
         let mut base = 0;
         let mut t = [0.0; 3];
         for d in 0..3 {
-            let q = (x[d] * self.inv_h - self.shift[d]).clamp(0.0, self.top[d]);
-            let f = q.floor().min(self.base_max[d]);
-            base += f as usize * self.stride[d];
-            t[d] = q - f;
+            let (f, w) = self.axis(d, x[d]);
+            base += f * self.stride[d];
+            t[d] = w;
         }
+        (self.gather(data, base), t)
+    }
+
+    /// The 8 stencil values whose lower corner is node `base`.
+    #[inline(always)]
+    fn gather(&self, data: &[f64], base: usize) -> [f64; 8] {
         let [a, b, c] = self.step;
         // One range check for the whole stencil.
         let w = &data[base..=base + a + b + c];
-        let v = [w[0], w[a], w[b], w[a + b], w[c], w[a + c], w[b + c], w[a + b + c]];
-        (v, t)
+        [w[0], w[a], w[b], w[a + b], w[c], w[a + c], w[b + c], w[a + b + c]]
     }
 
     #[inline(always)]
@@ -142,6 +154,33 @@ impl Lattice {
         let hi = v.iter().fold(f64::NEG_INFINITY, |m, &x| m.max(x));
         (blend(&v, &t), lo, hi)
     }
+}
+
+/// Trilinear samples of the three components (`lat[c]` over `vel[c]`) at
+/// one point, bit for bit `lat[c].sample(vel[c], x)` for each c, with the
+/// axis arithmetic shared: along axis d, component d's nodes sit on the
+/// cell faces and the other two components' nodes at the same half-cell
+/// offset with the same node count, so 6 index/weight pairs serve the 3
+/// samples instead of 9.
+#[inline(always)]
+pub(super) fn sample_velocity(lat: &[Lattice; 3], vel: [&[f64]; 3], x: [f64; 3]) -> [f64; 3] {
+    let mut own = [(0, 0.0); 3];
+    let mut half = [(0, 0.0); 3];
+    for d in 0..3 {
+        own[d] = lat[d].axis(d, x[d]);
+        half[d] = lat[(d + 1) % 3].axis(d, x[d]);
+    }
+    [0, 1, 2].map(|c| {
+        let l = &lat[c];
+        let mut base = 0;
+        let mut t = [0.0; 3];
+        for d in 0..3 {
+            let (f, w) = if d == c { own[d] } else { half[d] };
+            base += f * l.stride[d];
+            t[d] = w;
+        }
+        blend(&l.gather(vel[c], base), &t)
+    })
 }
 
 /// The 8 node values a trilinear sample of component `c` at `x` blends
