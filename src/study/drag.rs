@@ -365,10 +365,14 @@ fn icosahedron() -> (Vec<[f64; 3]>, Vec<[u32; 3]>) {
     (pts, tris)
 }
 
-/// An icosphere of `radius` centred at `centre`: the icosahedron's faces
-/// split in four until an edge of the first face is at most `edge` long
-/// (after projection the edges differ by ≈ 15 %), vertices projected onto
-/// the sphere. The mesh and its positions.
+/// A geodesic sphere of `radius` centred at `centre`: each face of the
+/// icosahedron split into m² triangles by m segments along each edge (any
+/// m, not only powers of two), vertices projected onto the sphere; m is
+/// the smallest whose mean spacing (the side of an equilateral triangle of
+/// the mean triangle area, 1.2046 radius/m) is at most `edge`. So the
+/// marker spacing follows `edge` within a factor m/(m+1) at every radius,
+/// where halving the edges let it jump by up to 2×. The mesh and its
+/// positions.
 pub fn sphere_surface(radius: f64, edge: f64, centre: [f64; 3]) -> Result<(Mesh, Vec<f64>), MeshError> {
     if !(radius > 0.0 && radius.is_finite()) {
         return Err(MeshError {
@@ -376,38 +380,48 @@ pub fn sphere_surface(radius: f64, edge: f64, centre: [f64; 3]) -> Result<(Mesh,
             reason: format!("must be finite and > 0, got {radius}"),
         });
     }
-    // 8 splits give 1.3 M triangles, an edge of radius/200.
+    // radius/200 gives m = 211, 445 000 triangles.
     if !(edge > radius / 200.0 && edge.is_finite()) {
         return Err(MeshError {
             field: "edge".into(),
             reason: format!("must be finite and > radius/200, got {edge}"),
         });
     }
-    let (mut pts, mut tris) = icosahedron();
-    let unit_edge = |a: &[f64; 3], b: &[f64; 3]| {
-        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
-    };
-    while radius * unit_edge(&pts[tris[0][0] as usize], &pts[tris[0][1] as usize]) > edge {
-        let mut mid = std::collections::HashMap::new();
-        let mut split = |a: u32, b: u32, pts: &mut Vec<[f64; 3]>| -> u32 {
-            *mid.entry((a.min(b), a.max(b))).or_insert_with(|| {
-                let (p, q) = (pts[a as usize], pts[b as usize]);
-                let m = [p[0] + q[0], p[1] + q[1], p[2] + q[2]];
-                let n = (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]).sqrt();
-                pts.push([m[0] / n, m[1] / n, m[2] / n]);
+    let (ico, faces) = icosahedron();
+    // 20 m² triangles share the area 4πr²; an equilateral triangle of that
+    // area has the side r·sqrt(4π/(5√3))/m = 1.2046 r/m, the mean marker
+    // spacing (the flat sub-edge is 1.0515 r/m; projection stretches it).
+    let area_side = (4.0 * std::f64::consts::PI / (5.0 * 3f64.sqrt())).sqrt();
+    let m = ((radius * area_side / edge).ceil() as u32).max(1);
+    // A point of face (a, b, c) is a + i/m (b − a) + j/m (c − a): its key is
+    // the (vertex, weight) pairs sorted by vertex, the same from both faces
+    // of a shared edge, so shared points are made once.
+    let mut index = std::collections::HashMap::new();
+    let mut pts: Vec<[f64; 3]> = Vec::with_capacity(10 * (m * m) as usize + 2);
+    let mut tris = Vec::with_capacity(20 * (m * m) as usize);
+    for &[a, b, c] in &faces {
+        let mut point = |i: u32, j: u32| -> u32 {
+            let mut key =
+                [(a, m - i - j), (b, i), (c, j)].map(|(v, w)| if w == 0 { (u32::MAX, 0) } else { (v, w) });
+            key.sort_unstable();
+            *index.entry(key).or_insert_with(|| {
+                let (pa, pb, pc) = (ico[a as usize], ico[b as usize], ico[c as usize]);
+                let (u, v) = (i as f64 / m as f64, j as f64 / m as f64);
+                let q: [f64; 3] = [0, 1, 2].map(|d| pa[d] + u * (pb[d] - pa[d]) + v * (pc[d] - pa[d]));
+                let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).sqrt();
+                pts.push(q.map(|x| x / n));
                 (pts.len() - 1) as u32
             })
         };
-        let mut next = Vec::with_capacity(4 * tris.len());
-        for &[a, b, c] in &tris {
-            let (ab, bc, ca) = (
-                split(a, b, &mut pts),
-                split(b, c, &mut pts),
-                split(c, a, &mut pts),
-            );
-            next.extend([[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]);
+        for j in 0..m {
+            for i in 0..m - j {
+                let (p00, p10, p01) = (point(i, j), point(i + 1, j), point(i, j + 1));
+                tris.push([p00, p10, p01]);
+                if i + j + 1 < m {
+                    tris.push([p10, point(i + 1, j + 1), p01]);
+                }
+            }
         }
-        tris = next;
     }
     let positions: Vec<f64> = pts
         .iter()
@@ -738,6 +752,43 @@ mod tests {
         assert!((extrapolate([0.125, 1.0 / 12.0], [f(0.125), f(1.0 / 12.0)], 1.0) - 2.0).abs() < 1e-12);
     }
 
+    /// Mean and longest edge of a triangle mesh at `p`.
+    fn edge_range(m: &Mesh, p: &[f64]) -> (f64, f64) {
+        let lens: Vec<f64> = m
+            .triangles
+            .iter()
+            .flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])])
+            .map(|(a, b)| {
+                let (a, b) = (3 * a as usize, 3 * b as usize);
+                ((p[a] - p[b]).powi(2) + (p[a + 1] - p[b + 1]).powi(2) + (p[a + 2] - p[b + 2]).powi(2)).sqrt()
+            })
+            .collect();
+        let mean = lens.iter().sum::<f64>() / lens.len() as f64;
+        (mean, lens.iter().copied().fold(0.0, f64::max))
+    }
+
+    /// The drag study's sphere at D = 6, 8, 12, 16, 24 h with the default
+    /// spacing (2/3 h): the mean marker spacing stays within 0.55–0.7 h at
+    /// every grid (halving the icosahedron's edges gave 0.79 / 0.53 / 0.79 h
+    /// at the first three).
+    #[test]
+    fn sphere_marker_spacing_follows_the_grid() {
+        let h = 1.0;
+        let spacing = DragCase::default().spacing * h;
+        for d_cells in [6.0, 8.0, 12.0, 16.0, 24.0] {
+            let (m, p) = sphere_surface(d_cells * h / 2.0, spacing, [0.0; 3]).unwrap();
+            let (mean, longest) = edge_range(&m, &p);
+            assert!(
+                (0.55..0.7).contains(&mean),
+                "D = {d_cells} h: mean spacing {mean} h"
+            );
+            assert!(
+                longest < 1.3 * spacing,
+                "D = {d_cells} h: longest edge {longest} h"
+            );
+        }
+    }
+
     #[test]
     fn sphere_markers_are_closed_on_the_sphere_and_edge_bounded() {
         let (m, p) = sphere_surface(0.5, 0.125, [1.0, 2.0, 3.0]).unwrap();
@@ -748,16 +799,10 @@ mod tests {
             let r = ((v[0] - 1.0).powi(2) + (v[1] - 2.0).powi(2) + (v[2] - 3.0).powi(2)).sqrt();
             assert!((r - 0.5).abs() < 1e-12);
         }
-        let longest = m
-            .triangles
-            .iter()
-            .flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])])
-            .map(|(a, b)| {
-                let (a, b) = (3 * a as usize, 3 * b as usize);
-                ((p[a] - p[b]).powi(2) + (p[a + 1] - p[b + 1]).powi(2) + (p[a + 2] - p[b + 2]).powi(2)).sqrt()
-            })
-            .fold(0.0, f64::max);
-        assert!(longest <= 1.2 * 0.125, "longest edge {longest}");
+        // m = ceil(0.5 · 1.2046 / 0.125) = 5: 10 m² + 2 vertices.
+        assert_eq!(n, 252);
+        let (_, longest) = edge_range(&m, &p);
+        assert!(longest <= 1.3 * 0.125, "longest edge {longest}");
         assert!(sphere_surface(0.0, 0.1, [0.0; 3]).unwrap_err().field == "radius");
         assert!(sphere_surface(0.5, 1e-4, [0.0; 3]).unwrap_err().field == "edge");
     }
