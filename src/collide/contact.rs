@@ -77,6 +77,16 @@ pub(crate) struct ObstacleContact {
     /// per vertex): only they need the vertex pass again.
     touched: Vec<u32>,
     is_touched: Vec<bool>,
+    /// Vertices moved in the previous sweep (list and flag per vertex). An
+    /// edge or face none of whose vertices moved since its last examination
+    /// would give the same answer (no contact) again: later sweeps skip it.
+    recent: Vec<u32>,
+    is_recent: Vec<bool>,
+    /// (edge or face) × obstacles + obstacle of the pairs whose vertices all
+    /// have a cache entry for a curved obstacle, built once per `apply`: the
+    /// only pairs the edge and face passes can find in contact.
+    cand_edges: Vec<u32>,
+    cand_faces: Vec<u32>,
     /// Deepest edge or face correction of this sweep, m.
     deepest: f64,
 }
@@ -109,6 +119,10 @@ impl ObstacleContact {
             last_sweeps: 0,
             touched: Vec::new(),
             is_touched: Vec::new(),
+            recent: Vec::new(),
+            is_recent: Vec::new(),
+            cand_edges: Vec::new(),
+            cand_faces: Vec::new(),
             deepest: 0.0,
         }
     }
@@ -140,11 +154,14 @@ impl ObstacleContact {
             .map(|s| s.thickness)
             .fold(f64::INFINITY, f64::min);
         self.is_touched.resize(world.n_verts(), false);
-        for _ in 0..SWEEPS {
+        self.is_recent.resize(world.n_verts(), false);
+        self.clear_recent();
+        self.candidates(spec, world);
+        for sweep in 0..SWEEPS {
             self.last_sweeps += 1;
             self.deepest = 0.0;
-            let e = self.edges(spec, world);
-            let f = self.faces(spec, world);
+            let e = self.edges(spec, world, sweep == 0);
+            let f = self.faces(spec, world, sweep == 0);
             self.last_edge_contacts += e;
             self.last_face_contacts += f;
             if e + f == 0 {
@@ -159,18 +176,64 @@ impl ObstacleContact {
     }
 
     /// The vertex pass again for the vertices the last sweep moved (the
-    /// others kept their distance and cache); clears the touched list.
+    /// others kept their distance and cache); they become the recent list,
+    /// the touched list is cleared.
     fn revisit(&mut self, spec: &CollisionSpec, world: &mut World, margin: f64) -> usize {
+        self.clear_recent();
         let mut contacts = 0;
         let touched = std::mem::take(&mut self.touched);
         for &i in &touched {
             let i = i as usize;
             self.is_touched[i] = false;
+            self.is_recent[i] = true;
             contacts += self.vertex(spec, world, i, margin, true);
         }
+        self.recent.clear();
+        self.recent.extend_from_slice(&touched);
         self.touched = touched;
         self.touched.clear();
         contacts
+    }
+
+    fn clear_recent(&mut self) {
+        for &i in &self.recent {
+            self.is_recent[i as usize] = false;
+        }
+        self.recent.clear();
+    }
+
+    /// Whether vertex `i` moved since the previous sweep's passes looked at it.
+    fn moved(&self, i: usize) -> bool {
+        self.is_recent[i] || self.is_touched[i]
+    }
+
+    /// The candidate edge and face pairs: every vertex has a cache entry for
+    /// the (curved) obstacle and not all are fixed. A revisit recomputes only
+    /// vertices that had an entry (they belonged to an edge or face in
+    /// contact), so no pair outside the set gains entries in this `apply`.
+    fn candidates(&mut self, spec: &CollisionSpec, world: &World) {
+        let n_obs = spec.obstacles.len();
+        let fixed = &world.topo.is_fixed;
+        let cached = |v: usize, k: usize| !self.cache[v * n_obs + k][0].is_nan();
+        self.cand_edges.clear();
+        self.cand_faces.clear();
+        for (k, o) in spec.obstacles.iter().enumerate() {
+            if matches!(o, Obstacle::Plane { .. }) {
+                continue;
+            }
+            for (ei, &[a, b]) in self.edges.iter().enumerate() {
+                let (a, b) = (a as usize, b as usize);
+                if !(fixed[a] && fixed[b]) && cached(a, k) && cached(b, k) {
+                    self.cand_edges.push((ei * n_obs + k) as u32);
+                }
+            }
+            for (ti, t) in world.topo.mesh.triangles.iter().enumerate() {
+                let t = t.map(|v| v as usize);
+                if !t.iter().all(|&v| fixed[v]) && t.iter().all(|&v| cached(v, k)) {
+                    self.cand_faces.push((ti * n_obs + k) as u32);
+                }
+            }
+        }
     }
 
     /// Records that `idx` moved in this sweep, `depth` deep.
@@ -245,55 +308,52 @@ impl ObstacleContact {
 
     /// Edges straddling a ridge or rim closer than the thickness, pushed out
     /// at their closest point. Returns how many.
-    fn edges(&mut self, spec: &CollisionSpec, world: &mut World) -> usize {
+    fn edges(&mut self, spec: &CollisionSpec, world: &mut World, first: bool) -> usize {
         let n_obs = spec.obstacles.len();
         let mut contacts = 0;
-        for ei in 0..self.edges.len() {
+        for ci in 0..self.cand_edges.len() {
+            let w = self.cand_edges[ci] as usize;
+            let (ei, k) = (w / n_obs, w % n_obs);
             let [a, b] = self.edges[ei];
             let (a, b) = (a as usize, b as usize);
-            if world.topo.is_fixed[a] && world.topo.is_fixed[b] {
+            if !first && !self.moved(a) && !self.moved(b) {
                 continue;
             }
-            for (k, (o, s)) in spec.obstacles.iter().zip(&spec.surfaces).enumerate() {
-                if matches!(o, Obstacle::Plane { .. }) {
-                    continue;
-                }
-                let (ca, cb) = (self.cache[a * n_obs + k], self.cache[b * n_obs + k]);
-                if ca[0].is_nan() || cb[0].is_nan() {
-                    continue;
-                }
-                let (pa, pb) = (at(&world.state.x, a), at(&world.state.x, b));
-                let e = sub(pb, pa);
-                // The distance is 1-Lipschitz: no point of the edge is
-                // closer than this.
-                if 0.5 * (ca[0] + cb[0] - norm(e)) >= s.thickness {
-                    continue;
-                }
-                let (na, nb) = ([ca[1], ca[2], ca[3]], [cb[1], cb[2], cb[3]]);
-                let (ga, gb) = (dot(na, e), -dot(nb, e));
-                if ga >= 0.0 || gb >= 0.0 {
-                    continue;
-                }
-                // A convex function lies above its tangents at both ends:
-                // d(t) ≥ max(d_a + t g_a, d_b + (1 − t) g_b), whose lowest
-                // value bounds the edge's distance from below.
-                let t_x = ((cb[0] + gb - ca[0]) / (ga + gb)).clamp(0.0, 1.0);
-                if (ca[0] + t_x * ga).max(cb[0] + (1.0 - t_x) * gb) >= s.thickness {
-                    continue;
-                }
-                let w = ei * n_obs + k;
-                let hit = closest_along(o, pa, e, [ga, -gb], self.warm[w], s.thickness - SLOP);
-                if hit.t.is_finite() {
-                    self.warm[w] = hit.t;
-                }
-                let (t, d, nrm) = (hit.t, hit.d, hit.n);
-                if !hit.within || d >= s.thickness - SLOP || !(t > 0.0 && t < 1.0) {
-                    continue;
-                }
-                if push_out(world, &[a, b], &[1.0 - t, t], nrm, s, s.thickness - d) {
-                    self.touch(&[a, b], s.thickness - d);
-                    contacts += 1;
-                }
+            let (o, s) = (&spec.obstacles[k], &spec.surfaces[k]);
+            let (ca, cb) = (self.cache[a * n_obs + k], self.cache[b * n_obs + k]);
+            if ca[0].is_nan() || cb[0].is_nan() {
+                continue;
+            }
+            let (pa, pb) = (at(&world.state.x, a), at(&world.state.x, b));
+            let e = sub(pb, pa);
+            // The distance is 1-Lipschitz: no point of the edge is
+            // closer than this.
+            if 0.5 * (ca[0] + cb[0] - norm(e)) >= s.thickness {
+                continue;
+            }
+            let (na, nb) = ([ca[1], ca[2], ca[3]], [cb[1], cb[2], cb[3]]);
+            let (ga, gb) = (dot(na, e), -dot(nb, e));
+            if ga >= 0.0 || gb >= 0.0 {
+                continue;
+            }
+            // A convex function lies above its tangents at both ends:
+            // d(t) ≥ max(d_a + t g_a, d_b + (1 − t) g_b), whose lowest
+            // value bounds the edge's distance from below.
+            let t_x = ((cb[0] + gb - ca[0]) / (ga + gb)).clamp(0.0, 1.0);
+            if (ca[0] + t_x * ga).max(cb[0] + (1.0 - t_x) * gb) >= s.thickness {
+                continue;
+            }
+            let hit = closest_along(o, pa, e, [ga, -gb], self.warm[w], s.thickness - SLOP);
+            if hit.t.is_finite() {
+                self.warm[w] = hit.t;
+            }
+            let (t, d, nrm) = (hit.t, hit.d, hit.n);
+            if !hit.within || d >= s.thickness - SLOP || !(t > 0.0 && t < 1.0) {
+                continue;
+            }
+            if push_out(world, &[a, b], &[1.0 - t, t], nrm, s, s.thickness - d) {
+                self.touch(&[a, b], s.thickness - d);
+                contacts += 1;
             }
         }
         contacts
@@ -301,78 +361,79 @@ impl ObstacleContact {
 
     /// Faces whose interior comes closer than the thickness to a corner or
     /// tangent point of an obstacle, pushed out there. Returns how many.
-    fn faces(&mut self, spec: &CollisionSpec, world: &mut World) -> usize {
+    fn faces(&mut self, spec: &CollisionSpec, world: &mut World, first: bool) -> usize {
         let n_obs = spec.obstacles.len();
         let mut contacts = 0;
-        for ti in 0..world.topo.mesh.triangles.len() {
+        for ci in 0..self.cand_faces.len() {
+            let w = self.cand_faces[ci] as usize;
+            let (ti, k) = (w / n_obs, w % n_obs);
             let tri = world.topo.mesh.triangles[ti].map(|v| v as usize);
-            if tri.iter().all(|&v| world.topo.is_fixed[v]) {
+            if !first && !tri.iter().any(|&v| self.moved(v)) {
                 continue;
             }
-            for (k, (o, s)) in spec.obstacles.iter().zip(&spec.surfaces).enumerate() {
-                let c = tri.map(|v| self.cache[v * n_obs + k]);
-                if c.iter().any(|ci| ci[0].is_nan()) {
-                    continue;
-                }
-                let n_v = c.map(|ci| [ci[1], ci[2], ci[3]]);
-                // One normal at all three vertices: they lie over one flat
-                // face of the solid (or inside one face's region), a convex
-                // set on which the distance is linear, so the face's
-                // closest point is a vertex.
-                if n_v[0] == n_v[1] && n_v[1] == n_v[2] {
-                    continue;
-                }
-                let x = tri.map(|v| at(&world.state.x, v));
-                // 1-Lipschitz: every point of the face is within the longer
-                // of its two edges of each vertex.
-                let l = [
-                    norm(sub(x[1], x[0])),
-                    norm(sub(x[2], x[1])),
-                    norm(sub(x[0], x[2])),
-                ];
-                let bound = (c[0][0] - l[0].max(l[2]))
-                    .max(c[1][0] - l[0].max(l[1]))
-                    .max(c[2][0] - l[1].max(l[2]));
-                if bound >= s.thickness {
-                    continue;
-                }
-                let (e1, e2) = (sub(x[1], x[0]), sub(x[2], x[0]));
-                let m = cross(e1, e2);
-                let m_len = norm(m);
-                if m_len == 0.0 || !m_len.is_finite() {
-                    continue;
-                }
-                // The face normal on the cloth's side: the vertices are
-                // outside after the vertex pass, their normals point there.
-                let side = dot(m, add(add(n_v[0], n_v[1]), n_v[2]));
-                if side == 0.0 || !side.is_finite() {
-                    continue;
-                }
-                let nrm = scale(m, side.signum() / m_len);
-                let Some(sp) = o.support(nrm) else { continue };
-                let d = dot(nrm, sub(x[0], sp));
-                if d >= s.thickness - SLOP {
-                    continue;
-                }
-                // Barycentric coordinates of the support point's projection.
-                let r = sub(sp, x[0]);
-                let (d11, d12, d22) = (dot(e1, e1), dot(e1, e2), dot(e2, e2));
-                let (r1, r2) = (dot(r, e1), dot(r, e2));
-                let det = d11 * d22 - d12 * d12;
-                if det <= 0.0 {
-                    continue;
-                }
-                let b1 = (d22 * r1 - d12 * r2) / det;
-                let b2 = (d11 * r2 - d12 * r1) / det;
-                let b0 = 1.0 - b1 - b2;
-                // On the boundary the edge and vertex passes decide.
-                if !(b0 > 0.0 && b1 > 0.0 && b2 > 0.0) {
-                    continue;
-                }
-                if push_out(world, &tri, &[b0, b1, b2], nrm, s, s.thickness - d) {
-                    self.touch(&tri, s.thickness - d);
-                    contacts += 1;
-                }
+            let (o, s) = (&spec.obstacles[k], &spec.surfaces[k]);
+            let c = tri.map(|v| self.cache[v * n_obs + k]);
+            if c.iter().any(|ci| ci[0].is_nan()) {
+                continue;
+            }
+            let n_v = c.map(|ci| [ci[1], ci[2], ci[3]]);
+            // One normal at all three vertices: they lie over one flat
+            // face of the solid (or inside one face's region), a convex
+            // set on which the distance is linear, so the face's
+            // closest point is a vertex.
+            if n_v[0] == n_v[1] && n_v[1] == n_v[2] {
+                continue;
+            }
+            let x = tri.map(|v| at(&world.state.x, v));
+            // 1-Lipschitz: every point of the face is within the longer
+            // of its two edges of each vertex.
+            let l = [
+                norm(sub(x[1], x[0])),
+                norm(sub(x[2], x[1])),
+                norm(sub(x[0], x[2])),
+            ];
+            let bound = (c[0][0] - l[0].max(l[2]))
+                .max(c[1][0] - l[0].max(l[1]))
+                .max(c[2][0] - l[1].max(l[2]));
+            if bound >= s.thickness {
+                continue;
+            }
+            let (e1, e2) = (sub(x[1], x[0]), sub(x[2], x[0]));
+            let m = cross(e1, e2);
+            let m_len = norm(m);
+            if m_len == 0.0 || !m_len.is_finite() {
+                continue;
+            }
+            // The face normal on the cloth's side: the vertices are
+            // outside after the vertex pass, their normals point there.
+            let side = dot(m, add(add(n_v[0], n_v[1]), n_v[2]));
+            if side == 0.0 || !side.is_finite() {
+                continue;
+            }
+            let nrm = scale(m, side.signum() / m_len);
+            let Some(sp) = o.support(nrm) else { continue };
+            let d = dot(nrm, sub(x[0], sp));
+            if d >= s.thickness - SLOP {
+                continue;
+            }
+            // Barycentric coordinates of the support point's projection.
+            let r = sub(sp, x[0]);
+            let (d11, d12, d22) = (dot(e1, e1), dot(e1, e2), dot(e2, e2));
+            let (r1, r2) = (dot(r, e1), dot(r, e2));
+            let det = d11 * d22 - d12 * d12;
+            if det <= 0.0 {
+                continue;
+            }
+            let b1 = (d22 * r1 - d12 * r2) / det;
+            let b2 = (d11 * r2 - d12 * r1) / det;
+            let b0 = 1.0 - b1 - b2;
+            // On the boundary the edge and vertex passes decide.
+            if !(b0 > 0.0 && b1 > 0.0 && b2 > 0.0) {
+                continue;
+            }
+            if push_out(world, &tri, &[b0, b1, b2], nrm, s, s.thickness - d) {
+                self.touch(&tri, s.thickness - d);
+                contacts += 1;
             }
         }
         contacts
@@ -441,12 +502,21 @@ fn closest_along(o: &Obstacle, p: [f64; 3], e: [f64; 3], g: [f64; 2], warm: f64,
             Some(t) if t > lo.t && t < hi.t => t,
             _ => {
                 let t = (lo.t * hi.weighted - hi.t * lo.weighted) / (hi.weighted - lo.weighted);
-                if t > lo.t && t < hi.t { t } else { 0.5 * (lo.t + hi.t) }
+                if t > lo.t && t < hi.t {
+                    t
+                } else {
+                    0.5 * (lo.t + hi.t)
+                }
             }
         };
         let (d, n) = o.distance(add(p, scale(e, t)));
         if d < best.d {
-            best = EdgeHit { t, d, n, within: true };
+            best = EdgeHit {
+                t,
+                d,
+                n,
+                within: true,
+            };
         }
         let f = dot(n, e);
         if f.abs() * (hi.t - lo.t) < SEARCH_TOL {
@@ -482,7 +552,8 @@ fn closest_along(o: &Obstacle, p: [f64; 3], e: [f64; 3], g: [f64; 2], warm: f64,
             continue;
         }
         // d ≥ max(d₀ + s₀ (t − t₀), d₁ + s₁ (t − t₁)) on the bracket.
-        let t_x = ((hi.d - lo.d + lo.slope * lo.t - hi.slope * hi.t) / (lo.slope - hi.slope)).clamp(lo.t, hi.t);
+        let t_x =
+            ((hi.d - lo.d + lo.slope * lo.t - hi.slope * hi.t) / (lo.slope - hi.slope)).clamp(lo.t, hi.t);
         let bound = (lo.d + lo.slope * (t_x - lo.t)).max(hi.d + hi.slope * (t_x - hi.t));
         if bound >= limit {
             best.within = false;

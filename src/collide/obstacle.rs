@@ -57,7 +57,7 @@ fn ellipse_closest_quadrant(e0: f64, e1: f64, y0: f64, y1: f64) -> [f64; 2] {
             // lies in [s0, s1]: F ≥ each term minus 1, so both z1 − 1 and
             // n0 − r0 are below it.
             let mut s0 = (z1 - 1.0).max(n0 - r0);
-            let mut s1 = if g < 0.0 { 0.0 } else { n0.hypot(z1) - 1.0 };
+            let mut s1 = if g < 0.0 { 0.0 } else { len2(n0, z1) - 1.0 };
             // F is convex and decreasing on s > −1, so Newton from the lower
             // bound climbs monotonically to the root without overshooting
             // (the tangent lies below F); quadratic near it. A handful of
@@ -195,14 +195,14 @@ impl Obstacle {
                     return (wy - rim, [0.0, 0.0, sz]);
                 }
                 let q = ellipse_closest_point(a, b, dx, dy);
-                let d2_abs = (dx - q[0]).hypot(dy - q[1]);
+                let d2_abs = len2(dx - q[0], dy - q[1]);
                 let d2 = if rho < 1.0 { -d2_abs } else { d2_abs };
                 let (gx, gy) = (q[0] / (a * a), q[1] / (b * b));
-                let gl = gx.hypot(gy);
+                let gl = len2(gx, gy);
                 let n2 = if gl > 0.0 { [gx / gl, gy / gl] } else { [1.0, 0.0] };
                 let wx = d2 + rim;
                 let (d, n) = if wx > 0.0 && wy > 0.0 {
-                    let l = wx.hypot(wy);
+                    let l = len2(wx, wy);
                     (l, [wx * n2[0] / l, wx * n2[1] / l, wy * sz / l])
                 } else if wx > wy {
                     (wx, [n2[0], n2[1], 0.0])
@@ -228,10 +228,19 @@ impl Obstacle {
                 height,
                 ..
             } => {
-                (p[0] - center[0]).abs() > semi_axes[0] + margin
-                    || (p[1] - center[1]).abs() > semi_axes[1] + margin
+                let (dx, dy) = (p[0] - center[0], p[1] - center[1]);
+                if dx.abs() > semi_axes[0] + margin
+                    || dy.abs() > semi_axes[1] + margin
                     || p[2] > center[2] + margin
                     || p[2] < center[2] - height - margin
+                {
+                    return true;
+                }
+                // Outside the ellipse E, on the boundary of ρE: the distance
+                // to E is at least (ρ − 1) h_E(u) ≥ (ρ − 1) b_min (u the
+                // normal of ρE there), and the table lies in E's cylinder.
+                let rho = len2(dx / semi_axes[0], dy / semi_axes[1]);
+                (rho - 1.0) * semi_axes[0].min(semi_axes[1]) > margin
             }
         }
     }
@@ -273,7 +282,7 @@ impl Obstacle {
                 // support point along the unit horizontal u is
                 // (a² u_x, b² u_y) / sqrt(a² u_x² + b² u_y²), the inner
                 // curve's that minus rim · u.
-                let l = n[0].hypot(n[1]);
+                let l = len2(n[0], n[1]);
                 let (mut sx, mut sy) = (center[0], center[1]);
                 if l > 0.0 {
                     let (ux, uy) = (n[0] / l, n[1] / l);
@@ -291,6 +300,13 @@ impl Obstacle {
             }
         }
     }
+}
+
+/// Length of (x, y). The table's lengths are metres, far from overflow, and
+/// the plain square root is several times faster than `hypot` (profiled:
+/// `hypot` took a tenth of the table cloth's step).
+fn len2(x: f64, y: f64) -> f64 {
+    (x * x + y * y).sqrt()
 }
 
 pub(crate) fn sign(v: f64) -> f64 {
