@@ -56,6 +56,9 @@ pub(crate) struct Candidates {
     edge_boxes: Vec<Aabb>,
     tri_hash: SpatialHash,
     edge_hash: SpatialHash,
+    /// Scratch of `sort_pairs`.
+    counts: Vec<u32>,
+    scratch: Vec<[u32; 2]>,
     /// Rebuilds since the collider was made.
     pub(crate) rebuilds: u64,
 }
@@ -133,7 +136,10 @@ impl Candidates {
         self.tri_hash.build(&self.tri_boxes, cell);
         self.vt.clear();
         let (vt, ref_box) = (&mut self.vt, &self.ref_box);
+        // `verts` ascends, so the pairs come out grouped by vertex: only each
+        // vertex's own few triangles need sorting.
         for &v in p.verts {
+            let first = vt.len();
             self.tri_hash.query(&ref_box[v as usize], |t| {
                 let tv = p.tris[t as usize];
                 if tv.contains(&v) || (fixed[v as usize] && tv.iter().all(|&u| fixed[u as usize])) {
@@ -141,6 +147,7 @@ impl Candidates {
                 }
                 vt.push([v, t]);
             });
+            vt[first..].sort_unstable();
         }
         self.edge_boxes.clear();
         for e in p.edges {
@@ -164,11 +171,43 @@ impl Candidates {
         });
         // A fixed order, whatever order the hash reported them in: the
         // Gauss–Seidel sweeps visit pairs in list order.
-        self.vt.sort_unstable();
-        self.ee.sort_unstable();
+        debug_assert!(self.vt.windows(2).all(|w| w[0] <= w[1]));
+        sort_pairs(&mut self.ee, p.edges.len(), &mut self.counts, &mut self.scratch);
         self.valid = true;
         self.rebuilds += 1;
     }
+}
+
+/// Sorts pairs whose first entries are below `n` lexicographically, as
+/// `sort_unstable` would: a counting sort by the first entry (count, prefix
+/// sum, scatter), then each group's few second entries by comparison.
+fn sort_pairs(pairs: &mut Vec<[u32; 2]>, n: usize, counts: &mut Vec<u32>, scratch: &mut Vec<[u32; 2]>) {
+    if pairs.iter().any(|q| q[0] as usize >= n) {
+        pairs.sort_unstable();
+        return;
+    }
+    counts.clear();
+    counts.resize(n + 1, 0);
+    for q in pairs.iter() {
+        counts[q[0] as usize + 1] += 1;
+    }
+    for i in 0..n {
+        counts[i + 1] += counts[i];
+    }
+    scratch.clear();
+    scratch.resize(pairs.len(), [0; 2]);
+    for q in pairs.iter() {
+        let slot = &mut counts[q[0] as usize];
+        scratch[*slot as usize] = *q;
+        *slot += 1;
+    }
+    // counts[i] is now the end of group i (the start of group i + 1).
+    let mut start = 0;
+    for &end in &counts[..n] {
+        scratch[start..end as usize].sort_unstable();
+        start = end as usize;
+    }
+    std::mem::swap(pairs, scratch);
 }
 
 /// Whether `inner` lies inside `outer` (false for anything not finite).
@@ -213,6 +252,24 @@ mod tests {
         e.sort_unstable();
         e.dedup();
         e
+    }
+
+    #[test]
+    fn sort_pairs_orders_like_a_comparison_sort() {
+        let mut pairs: Vec<[u32; 2]> = (0..500u32)
+            .map(|i| [(i * 7919) % 37, (i * 104_729) % 101])
+            .collect();
+        pairs.push([36, 0]);
+        pairs.push([0, 100]);
+        let mut want = pairs.clone();
+        want.sort_unstable();
+        let (mut counts, mut scratch) = (Vec::new(), Vec::new());
+        sort_pairs(&mut pairs, 37, &mut counts, &mut scratch);
+        assert_eq!(pairs, want);
+        // A first entry out of range falls back to the comparison sort.
+        let mut odd = vec![[5, 1], [40, 0], [5, 0]];
+        sort_pairs(&mut odd, 10, &mut counts, &mut scratch);
+        assert_eq!(odd, vec![[5, 0], [5, 1], [40, 0]]);
     }
 
     #[test]

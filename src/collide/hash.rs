@@ -63,9 +63,16 @@ pub struct SpatialHash {
     cursor: Vec<u32>,
     entries: Vec<u32>,
     entry_cell: Vec<[i32; 3]>,
+    /// The cell holding the entry box's lower corner. The cell of the lower
+    /// corner of two boxes' intersection is the componentwise max of theirs
+    /// (the cell map is monotone on each axis), so reporting a pair once
+    /// needs no `floor` per candidate.
+    entry_lo: Vec<[i32; 3]>,
     /// The entry's box, stored inline so a bucket scan reads contiguously.
     entry_box: Vec<Aabb>,
     boxes: Vec<Aabb>,
+    /// Per box: its cell range, or None when it is in `big`.
+    ranges: Vec<Option<([i32; 3], [i32; 3])>>,
     /// Boxes too big to hash; checked against every query.
     big: Vec<u32>,
 }
@@ -81,6 +88,13 @@ fn hash_cell(c: [i32; 3], mask: usize) -> usize {
     h = h.wrapping_mul(0xbf58_476d_1ce4_e5b9);
     h ^= h >> 32;
     (h as usize) & mask
+}
+
+/// The cell of the lower corner of two boxes' intersection, from the cells
+/// of their lower corners.
+#[inline]
+fn corner_cell(a: &[i32; 3], b: &[i32; 3]) -> [i32; 3] {
+    [a[0].max(b[0]), a[1].max(b[1]), a[2].max(b[2])]
 }
 
 impl SpatialHash {
@@ -127,10 +141,16 @@ impl SpatialHash {
         self.boxes.clear();
         self.boxes.extend_from_slice(boxes);
         self.big.clear();
+        self.ranges.clear();
+        // Cell ranges once per box (the fill below reuses them).
+        for b in boxes {
+            let r = self.range(b);
+            self.ranges.push(r);
+        }
         // Count.
         let mut total = 0usize;
-        for (i, b) in boxes.iter().enumerate() {
-            match self.range(b) {
+        for (i, r) in self.ranges.iter().enumerate() {
+            match *r {
                 None => self.big.push(i as u32),
                 Some((lo, hi)) => {
                     for z in lo[2]..=hi[2] {
@@ -153,9 +173,10 @@ impl SpatialHash {
         self.cursor.extend_from_slice(&self.start[..table]);
         self.entries.resize(total, 0);
         self.entry_cell.resize(total, [0; 3]);
+        self.entry_lo.resize(total, [0; 3]);
         self.entry_box.resize(total, Aabb::EMPTY);
         for (i, b) in boxes.iter().enumerate() {
-            if let Some((lo, hi)) = self.range(b) {
+            if let Some((lo, hi)) = self.ranges[i] {
                 for z in lo[2]..=hi[2] {
                     for y in lo[1]..=hi[1] {
                         for x in lo[0]..=hi[0] {
@@ -163,6 +184,7 @@ impl SpatialHash {
                             let slot = self.cursor[h] as usize;
                             self.entries[slot] = i as u32;
                             self.entry_cell[slot] = [x, y, z];
+                            self.entry_lo[slot] = lo;
                             self.entry_box[slot] = *b;
                             self.cursor[h] += 1;
                         }
@@ -182,12 +204,13 @@ impl SpatialHash {
         let Some((lo, hi)) = self.range(q) else {
             // A huge query: scan every hashed box once.
             for (i, b) in self.boxes.iter().enumerate() {
-                if b.overlaps(q) && self.range(b).is_some() {
+                if b.overlaps(q) && self.ranges[i].is_some() {
                     f(i as u32);
                 }
             }
             return;
         };
+        let qlo = lo;
         for z in lo[2]..=hi[2] {
             for y in lo[1]..=hi[1] {
                 for x in lo[0]..=hi[0] {
@@ -198,14 +221,8 @@ impl SpatialHash {
                         if !b.overlaps(q) || self.entry_cell[slot] != c {
                             continue;
                         }
-                        let i = self.entries[slot];
-                        let corner = [
-                            b.min[0].max(q.min[0]),
-                            b.min[1].max(q.min[1]),
-                            b.min[2].max(q.min[2]),
-                        ];
-                        if self.cell_of(corner) == c {
-                            f(i);
+                        if corner_cell(&self.entry_lo[slot], &qlo) == c {
+                            f(self.entries[slot]);
                         }
                     }
                 }
@@ -226,7 +243,7 @@ impl SpatialHash {
                 }
             }
             for (j, bj) in self.boxes.iter().enumerate() {
-                if bi.overlaps(bj) && self.range(bj).is_some() {
+                if bi.overlaps(bj) && self.ranges[j].is_some() {
                     f(i.min(j as u32), i.max(j as u32));
                 }
             }
@@ -235,17 +252,13 @@ impl SpatialHash {
             let (lo, hi) = (self.start[bucket] as usize, self.start[bucket + 1] as usize);
             for a in lo..hi {
                 let (ca, ba, ia) = (self.entry_cell[a], &self.entry_box[a], self.entries[a]);
+                let la = self.entry_lo[a];
                 for b in a + 1..hi {
                     let bb = &self.entry_box[b];
                     if self.entry_cell[b] != ca || !ba.overlaps(bb) {
                         continue;
                     }
-                    let corner = [
-                        ba.min[0].max(bb.min[0]),
-                        ba.min[1].max(bb.min[1]),
-                        ba.min[2].max(bb.min[2]),
-                    ];
-                    if self.cell_of(corner) == ca {
+                    if corner_cell(&la, &self.entry_lo[b]) == ca {
                         let ib = self.entries[b];
                         f(ia.min(ib), ia.max(ib));
                     }
