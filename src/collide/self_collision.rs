@@ -55,46 +55,6 @@ pub(crate) struct SelfCollider {
     n_broad: (usize, usize),
 }
 
-/// Whether a lower bound `gap` of a distance proves the distance exceeds
-/// `reach` (with a relative allowance far above the rounding of the exact
-/// distance, so a pair the exact test would keep is never rejected).
-#[inline]
-fn beyond(gap: f64, reach: f64) -> bool {
-    gap > reach * (1.0 + 1e-9)
-}
-
-/// The gap between intervals [lo_a, hi_a] and [lo_b, hi_b] on one axis (0
-/// when they overlap).
-#[inline]
-fn interval_gap(lo_a: f64, hi_a: f64, lo_b: f64, hi_b: f64) -> f64 {
-    (lo_b - hi_a).max(lo_a - hi_b).max(0.0)
-}
-
-/// A lower bound of the distance from p to triangle abc: the largest gap on
-/// one axis between p and the triangle's box.
-#[inline]
-fn gap_point_tri(p: [f64; 3], a: [f64; 3], b: [f64; 3], c: [f64; 3]) -> f64 {
-    (0..3)
-        .map(|k| interval_gap(p[k], p[k], a[k].min(b[k]).min(c[k]), a[k].max(b[k]).max(c[k])))
-        .fold(0.0, f64::max)
-}
-
-/// A lower bound of the distance between segments p1p2 and q1q2: the
-/// largest gap on one axis between their boxes.
-#[inline]
-fn gap_seg_seg(p1: [f64; 3], p2: [f64; 3], q1: [f64; 3], q2: [f64; 3]) -> f64 {
-    (0..3)
-        .map(|k| {
-            interval_gap(
-                p1[k].min(p2[k]),
-                p1[k].max(p2[k]),
-                q1[k].min(q2[k]),
-                q1[k].max(q2[k]),
-            )
-        })
-        .fold(0.0, f64::max)
-}
-
 impl SelfCollider {
     pub(crate) fn new(spec: &SelfCollisionSpec, world: &World) -> Self {
         let tris = world.topo.mesh.triangles.clone();
@@ -150,19 +110,23 @@ impl SelfCollider {
             let [v, t] = self.vt[k];
             let tv = self.tris[t as usize];
             let idx = [v as usize, tv[0] as usize, tv[1] as usize, tv[2] as usize];
+            let d_end = {
+                let p = at(x, idx[0]);
+                norm(sub(
+                    p,
+                    closest_on_triangle(p, at(x, idx[1]), at(x, idx[2]), at(x, idx[3])).1,
+                ))
+            };
             let ccd = have_prev && {
                 let delta = idx.iter().map(|&i| disp[i]).fold(0.0, f64::max);
-                let reach = 2.0 * delta + CCD_MARGIN * h;
-                let (p, a, b, c) = (at(xp, idx[0]), at(xp, idx[1]), at(xp, idx[2]), at(xp, idx[3]));
-                !beyond(gap_point_tri(p, a, b, c), reach)
-                    && norm(sub(p, closest_on_triangle(p, a, b, c).1)) <= reach
+                let p = at(xp, idx[0]);
+                let d0 = norm(sub(
+                    p,
+                    closest_on_triangle(p, at(xp, idx[1]), at(xp, idx[2]), at(xp, idx[3])).1,
+                ));
+                d0 <= 2.0 * delta + CCD_MARGIN * h
             };
-            let near_end = ccd || {
-                let (p, a, b, c) = (at(x, idx[0]), at(x, idx[1]), at(x, idx[2]), at(x, idx[3]));
-                !beyond(gap_point_tri(p, a, b, c), 2.0 * h)
-                    && norm(sub(p, closest_on_triangle(p, a, b, c).1)) < 2.0 * h
-            };
-            if near_end {
+            if d_end < 2.0 * h || ccd {
                 self.vt[kept] = self.vt[k];
                 self.vt_ccd.push(ccd);
                 kept += 1;
@@ -175,22 +139,16 @@ impl SelfCollider {
             let [e, f] = self.ee[k];
             let (e, f) = (self.edges[e as usize], self.edges[f as usize]);
             let idx = [e[0] as usize, e[1] as usize, f[0] as usize, f[1] as usize];
-            // The boxes' gap bounds the distance from below: most pairs are
-            // rejected without `closest_segments`.
-            let seg_within = |x: &[f64], reach: f64, strict: bool| {
+            let seg_dist = |x: &[f64]| {
                 let (p1, p2, q1, q2) = (at(x, idx[0]), at(x, idx[1]), at(x, idx[2]), at(x, idx[3]));
-                if beyond(gap_seg_seg(p1, p2, q1, q2), reach) {
-                    return false;
-                }
                 let (s, r) = closest_segments(p1, p2, q1, q2);
-                let d = norm(sub(lerp(p1, p2, s), lerp(q1, q2, r)));
-                if strict { d < reach } else { d <= reach }
+                norm(sub(lerp(p1, p2, s), lerp(q1, q2, r)))
             };
             let ccd = have_prev && {
                 let delta = idx.iter().map(|&i| disp[i]).fold(0.0, f64::max);
-                seg_within(xp, 2.0 * delta + CCD_MARGIN * h, false)
+                seg_dist(xp) <= 2.0 * delta + CCD_MARGIN * h
             };
-            if ccd || seg_within(x, 2.0 * h, true) {
+            if seg_dist(x) < 2.0 * h || ccd {
                 self.ee[kept] = self.ee[k];
                 self.ee_ccd.push(ccd);
                 kept += 1;
@@ -338,9 +296,6 @@ impl SelfCollider {
                 let (a, b, c) = (tv[0] as usize, tv[1] as usize, tv[2] as usize);
                 let x = &world.state.x;
                 let p = at(x, v);
-                if beyond(gap_point_tri(p, at(x, a), at(x, b), at(x, c)), h_in) {
-                    continue;
-                }
                 let (w, q) = closest_on_triangle(p, at(x, a), at(x, b), at(x, c));
                 let d = norm(sub(p, q));
                 if d >= h_in {
@@ -376,9 +331,6 @@ impl SelfCollider {
                 let idx = [e[0] as usize, e[1] as usize, f[0] as usize, f[1] as usize];
                 let x = &world.state.x;
                 let (p1, p2, q1, q2) = (at(x, idx[0]), at(x, idx[1]), at(x, idx[2]), at(x, idx[3]));
-                if beyond(gap_seg_seg(p1, p2, q1, q2), h_in) {
-                    continue;
-                }
                 let (s, r) = closest_segments(p1, p2, q1, q2);
                 // Endpoint cases are vertex–triangle contacts.
                 if s <= 0.0 || s >= 1.0 || r <= 0.0 || r >= 1.0 {
@@ -420,54 +372,5 @@ impl SelfCollider {
         self.x_prev.clear();
         self.x_prev.extend_from_slice(&world.state.x);
         self.prev_step = Some(world.state.step);
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// A small deterministic generator of points in [-1, 1]³.
-    fn points(seed: u64, n: usize) -> Vec<[f64; 3]> {
-        let mut s = seed;
-        let mut next = || {
-            s = s
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1_442_695_040_888_963_407);
-            (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
-        };
-        (0..n).map(|_| [next(), next(), next()]).collect()
-    }
-
-    #[test]
-    fn the_box_gaps_never_exceed_the_exact_distances() {
-        let pts = points(3, 4000);
-        let mut rejected = 0;
-        for q in pts.chunks_exact(4) {
-            let (p, a, b, c) = (q[0], q[1], q[2], q[3]);
-            let d = norm(sub(p, closest_on_triangle(p, a, b, c).1));
-            let g = gap_point_tri(p, a, b, c);
-            assert!(
-                g <= d * (1.0 + 1e-12),
-                "point–triangle gap {g} above the distance {d}"
-            );
-            let (s, r) = closest_segments(a, b, p, c);
-            let d = norm(sub(lerp(a, b, s), lerp(p, c, r)));
-            let g = gap_seg_seg(a, b, p, c);
-            assert!(g <= d * (1.0 + 1e-12), "segment gap {g} above the distance {d}");
-            if beyond(g, 0.1) {
-                rejected += 1;
-            }
-        }
-        // The bound is not vacuous: it rejects some pairs at reach 0.1.
-        assert!(rejected > 0);
-        // Touching boxes and non-finite input are never "beyond".
-        assert!(!beyond(
-            gap_point_tri([0.0; 3], [0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]),
-            0.0
-        ));
-        // Boxes apart by 1 on x: beyond 0.5, not beyond 1.5.
-        let g = gap_seg_seg([0.0; 3], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0], [3.0, 1.0, 0.0]);
-        assert!(beyond(g, 0.5) && !beyond(g, 1.5));
     }
 }
