@@ -99,16 +99,7 @@ impl ObstacleContact {
             .any(|o| !matches!(o, Obstacle::Plane { .. }));
         let mut edges: Vec<[u32; 2]> = Vec::new();
         if spec.edge_contact && curved {
-            edges = world
-                .topo
-                .mesh
-                .triangles
-                .iter()
-                .flat_map(|t| [[t[0], t[1]], [t[1], t[2]], [t[2], t[0]]])
-                .map(|[a, b]| [a.min(b), a.max(b)])
-                .collect();
-            edges.sort_unstable();
-            edges.dedup();
+            edges = world.topo.mesh.triangle_edges();
         }
         Self {
             warm: vec![f64::NAN; edges.len() * spec.obstacles.len()],

@@ -58,13 +58,7 @@ pub(crate) struct SelfCollider {
 impl SelfCollider {
     pub(crate) fn new(spec: &SelfCollisionSpec, world: &World) -> Self {
         let tris = world.topo.mesh.triangles.clone();
-        let mut edges: Vec<[u32; 2]> = tris
-            .iter()
-            .flat_map(|t| [[t[0], t[1]], [t[1], t[2]], [t[2], t[0]]])
-            .map(|[a, b]| [a.min(b), a.max(b)])
-            .collect();
-        edges.sort_unstable();
-        edges.dedup();
+        let edges = world.topo.mesh.triangle_edges();
         let mut verts: Vec<u32> = tris.iter().flatten().copied().collect();
         verts.sort_unstable();
         verts.dedup();

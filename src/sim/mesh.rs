@@ -58,6 +58,20 @@ impl Mesh {
         ]
     }
 
+    /// Unique undirected triangle sides (no curve segments), each as
+    /// `[i, j]` with `i < j`, sorted: the edges collision tests against.
+    pub fn triangle_edges(&self) -> Vec<[u32; 2]> {
+        let mut edges: Vec<[u32; 2]> = self
+            .triangles
+            .iter()
+            .flat_map(|t| [[t[0], t[1]], [t[1], t[2]], [t[2], t[0]]])
+            .map(|[a, b]| [a.min(b), a.max(b)])
+            .collect();
+        edges.sort_unstable();
+        edges.dedup();
+        edges
+    }
+
     /// Unique undirected edges (triangle sides and curve segments), each as
     /// `[i, j]` with `i < j`, sorted lexicographically so the order is
     /// deterministic.
