@@ -325,6 +325,12 @@ struct LiveReport {
     rtf: MaybeInf,
     spring_evals_per_s: f64,
     stages: Vec<String>,
+    /// Wall time of the obstacle passes and of the self-collision, s
+    /// (scenes with a collision block).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    obstacle_wall_s: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    self_collision_wall_s: Option<f64>,
     fluid: bool,
     /// Headless real-time factor wanted (cloth scenes only).
     target_rtf: Option<f64>,
@@ -370,6 +376,8 @@ impl From<&LiveRow> for LiveReport {
             rtf: r.rtf().into(),
             spring_evals_per_s: r.spring_evals_per_s,
             stages: r.stages.clone(),
+            obstacle_wall_s: r.obstacle_wall_s,
+            self_collision_wall_s: r.self_collision_wall_s,
             fluid: r.fluid,
             target_rtf: r.target(),
             meets_target: r.meets_target(),
@@ -456,8 +464,18 @@ fn live_scenes(a: &LiveArgs) -> anyhow::Result<(Vec<PathBuf>, Vec<crate::scene::
 
 fn print_live_header() {
     println!(
-        "{:<24} {:>6} {:<30} {:>10} {:>7} {:>7} {:>8} {:>7} {:>10} {:<6} stages",
-        "scene", "verts", "step policy", "Δt s", "steps", "sim s", "wall s", "RT ×", "springs/s", "target"
+        "{:<24} {:>6} {:<30} {:>10} {:>7} {:>7} {:>8} {:>7} {:>10} {:>9} {:<6} stages",
+        "scene",
+        "verts",
+        "step policy",
+        "Δt s",
+        "steps",
+        "sim s",
+        "wall s",
+        "RT ×",
+        "springs/s",
+        "contact %",
+        "target"
     );
 }
 
@@ -467,8 +485,11 @@ fn print_live_row(r: &LiveRow) {
         Some(true) => "yes",
         Some(false) => "NO",
     };
+    let contact = r
+        .contact_share()
+        .map_or("-".to_string(), |f| format!("{:.0}", 100.0 * f));
     println!(
-        "{:<24} {:>6} {:<30} {:>10.3e} {:>7} {:>7.3} {:>8.3} {:>7.2} {:>10.2e} {:<6} {}",
+        "{:<24} {:>6} {:<30} {:>10.3e} {:>7} {:>7.3} {:>8.3} {:>7.2} {:>10.2e} {:>9} {:<6} {}",
         r.scene,
         r.vertices,
         r.step_policy.short(),
@@ -478,6 +499,7 @@ fn print_live_row(r: &LiveRow) {
         r.wall_s,
         r.rtf(),
         r.spring_evals_per_s,
+        contact,
         target,
         r.stages.join(",")
     );

@@ -74,11 +74,42 @@ pub struct CollisionSpec {
     pub edge_contact: bool,
 }
 
+/// What the collision stage did since the collider was made, summed over
+/// every `apply` (`drape run --json`'s `collision` block). The wall times
+/// split the stage's cost between the obstacle passes (all of them, also
+/// the one after self-collision) and the self-collision (sweeps, re-query,
+/// impact zones).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct CollisionTotals {
+    /// Calls of `apply` (one per step).
+    pub applies: u64,
+    /// Obstacle contacts resolved (vertices, edges and faces, all sweeps).
+    pub obstacle_contacts: u64,
+    /// Of those, cloth edges against ridges and rims, and face interiors
+    /// against corners and tangent points.
+    pub edge_contacts: u64,
+    pub face_contacts: u64,
+    /// Sweeps of the obstacle edge and face passes.
+    pub obstacle_sweeps: u64,
+    /// Self-contacts resolved by proximity, and crossings caught by the
+    /// continuous check in the sweeps.
+    pub self_contacts: u64,
+    pub ccd_hits: u64,
+    /// Steps whose self-contacts sent the cloth back through the obstacle
+    /// pass.
+    pub obstacle_repasses: u64,
+    /// Wall time of the obstacle passes and of the self-collision, s.
+    pub obstacle_wall_s: f64,
+    pub self_wall_s: f64,
+}
+
 /// The collision stage: obstacles against vertices, and the cloth against
 /// itself when enabled. Owns all its scratch.
 #[derive(Debug, Clone)]
 pub struct Collider {
     pub spec: CollisionSpec,
+    /// Sums over every `apply` since the collider was made.
+    pub totals: CollisionTotals,
     /// Obstacle contacts resolved by the last `apply`.
     pub last_contacts: usize,
     /// Self-contacts (proximity) resolved by the last `apply`.
@@ -93,6 +124,7 @@ impl Collider {
     pub fn new(spec: &CollisionSpec, world: &World) -> Self {
         Self {
             spec: spec.clone(),
+            totals: CollisionTotals::default(),
             last_contacts: 0,
             last_self_contacts: 0,
             last_ccd_hits: 0,
@@ -180,22 +212,39 @@ impl Collider {
     /// Resolves every contact after a step; returns how many changes were
     /// made (> 0 means the state was edited and integrator caches are stale).
     pub fn apply(&mut self, world: &mut World) -> usize {
+        let t0 = std::time::Instant::now();
         let contacts = self.obstacles(world);
         self.last_contacts = contacts;
         let mut total = contacts;
+        self.totals.applies += 1;
+        self.totals.obstacle_contacts += contacts as u64;
         if let Some(sc) = &mut self.self_collider {
+            let t1 = std::time::Instant::now();
+            self.totals.obstacle_wall_s += (t1 - t0).as_secs_f64();
             let (prox, ccd) = sc.apply(world);
             self.last_self_contacts = prox;
             self.last_ccd_hits = ccd;
+            self.totals.self_contacts += prox as u64;
+            self.totals.ccd_hits += ccd as u64;
             total += prox + ccd;
+            let t2 = std::time::Instant::now();
+            self.totals.self_wall_s += (t2 - t1).as_secs_f64();
             if prox + ccd > 0 {
                 // Self-contact can push the lower layer into an obstacle:
                 // obstacles have the last word.
-                total += self.obstacles(world);
+                let again = self.obstacles(world);
+                total += again;
+                self.totals.obstacle_contacts += again as u64;
+                self.totals.obstacle_repasses += 1;
             }
+            let t3 = std::time::Instant::now();
+            self.totals.obstacle_wall_s += (t3 - t2).as_secs_f64();
             if let Some(sc) = &mut self.self_collider {
                 sc.finish(world);
             }
+            self.totals.self_wall_s += t3.elapsed().as_secs_f64();
+        } else {
+            self.totals.obstacle_wall_s += t0.elapsed().as_secs_f64();
         }
         total
     }
@@ -203,6 +252,10 @@ impl Collider {
     /// Obstacle contacts of the cloth (vertices, and edges and faces when
     /// `edge_contact`); returns how many (`contact.rs`).
     fn obstacles(&mut self, world: &mut World) -> usize {
-        self.obstacle_contact.apply(&self.spec, world)
+        let n = self.obstacle_contact.apply(&self.spec, world);
+        self.totals.edge_contacts += self.obstacle_contact.last_edge_contacts as u64;
+        self.totals.face_contacts += self.obstacle_contact.last_face_contacts as u64;
+        self.totals.obstacle_sweeps += self.obstacle_contact.last_sweeps as u64;
+        n
     }
 }

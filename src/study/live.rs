@@ -157,6 +157,10 @@ pub struct LiveRow {
     pub spring_evals_per_s: f64,
     /// What the step runs (`Session::stages`, as `drape run --json` lists).
     pub stages: Vec<String>,
+    /// Wall time of the obstacle passes and of the self-collision over the
+    /// run, s (scenes with a collision block; `CollisionTotals`).
+    pub obstacle_wall_s: Option<f64>,
+    pub self_collision_wall_s: Option<f64>,
     /// The scene couples a fluid (no real-time target).
     pub fluid: bool,
     /// False when the guard tripped (the run stopped early).
@@ -164,6 +168,13 @@ pub struct LiveRow {
 }
 
 impl LiveRow {
+    /// Share of the run's wall time spent in the collision stage (obstacles
+    /// and self-collision), or None without a collision block.
+    pub fn contact_share(&self) -> Option<f64> {
+        let t = self.obstacle_wall_s? + self.self_collision_wall_s.unwrap_or(0.0);
+        Some(if self.wall_s > 0.0 { t / self.wall_s } else { 0.0 })
+    }
+
     /// Real-time factor sim_time / wall_s (infinite when no wall time was
     /// measured).
     pub fn rtf(&self) -> f64 {
@@ -267,6 +278,12 @@ fn row(
         wall_s: summary.wall_s,
         spring_evals_per_s: summary.spring_evals_per_s(w.topo.springs.len()),
         stages: session.stages(),
+        obstacle_wall_s: session.collider.as_ref().map(|c| c.totals.obstacle_wall_s),
+        self_collision_wall_s: session
+            .collider
+            .as_ref()
+            .filter(|c| c.self_collision())
+            .map(|c| c.totals.self_wall_s),
         fluid,
         stable: w.stable,
     }

@@ -106,6 +106,47 @@ fn run_json_has_every_contract_key() {
 }
 
 #[test]
+fn run_json_reports_what_the_collision_stage_did() {
+    let drum = run_json(&["run", "scenes/square_drum.json", "--steps", "5", "--json"]);
+    assert!(drum.get("collision").is_none(), "no collision block: {drum}");
+    // The cloth reaches the sphere (1.5 cm below it) after about 46 steps.
+    let v = run_json(&["run", "scenes/sphere_drape.json", "--steps", "120", "--json"]);
+    let c = &v["collision"];
+    let n = |k: &str| {
+        c[k].as_f64()
+            .unwrap_or_else(|| panic!("collision.{k} missing or not a number: {c}"))
+    };
+    assert_eq!(n("steps"), 120.0, "one collision pass per step: {c}");
+    assert_eq!(c["self_collision"], true);
+    assert!(n("obstacle_contacts") > 0.0, "the sphere was reached: {c}");
+    assert!(
+        n("edge_contacts") + n("face_contacts") <= n("obstacle_contacts"),
+        "edges and faces are part of the contacts: {c}"
+    );
+    assert!(
+        n("obstacle_sweeps") > 0.0,
+        "a curved obstacle runs the edge and face passes: {c}"
+    );
+    assert!(n("self_rebuilds") >= 1.0, "the candidate list was built: {c}");
+    assert_eq!(n("unresolved"), 0.0, "no crossing left: {c}");
+    let (obs, own, wall) = (
+        n("obstacle_wall_s"),
+        n("self_wall_s"),
+        v["wall_s"].as_f64().unwrap(),
+    );
+    assert!(
+        obs > 0.0 && own > 0.0 && obs + own < wall,
+        "stage times within the run's: {c}"
+    );
+    assert_eq!(c["candidates_last"].as_array().map(Vec::len), Some(2));
+    // The table cloth has no self-collision: its counters stay zero.
+    let t = run_json(&["run", "scenes/tablecloth.json", "--steps", "3", "--json"]);
+    assert_eq!(t["collision"]["self_collision"], false);
+    assert_eq!(t["collision"]["self_contacts"], 0);
+    assert_eq!(t["collision"]["self_wall_s"], 0.0);
+}
+
+#[test]
 fn scheme_and_dt_flags_override_the_scene() {
     let v = run_json(&[
         "run",
