@@ -280,14 +280,15 @@ impl IbCoupler {
             let stencils = &self.stencils[p];
             // Fluid minus vertex velocity at the point (0 along a
             // component whose stencil reaches no free node).
+            // (A plain loop: `std::array::from_fn` was not inlined here.)
             let relative = |fluid: &Fluid, vel: &[f64]| -> [f64; 3] {
-                std::array::from_fn(|c| {
+                let mut rv = [0.0; 3];
+                for c in 0..3 {
                     if stencils[c].len > 0 {
-                        fluid.interpolate(c, &stencils[c]) - vel[3 * v + c]
-                    } else {
-                        0.0
+                        rv[c] = fluid.interpolate(c, &stencils[c]) - vel[3 * v + c];
                     }
-                })
+                }
+                rv
             };
             let rv = relative(fluid, surf.velocities);
             let rel = rv[0] * n[0] + rv[1] * n[1] + rv[2] * n[2];

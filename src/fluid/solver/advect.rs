@@ -24,7 +24,9 @@
 use rayon::prelude::*;
 
 use super::Fluid;
-use super::grid::{Grid, Lattice, blend, sample_velocity};
+#[cfg(test)]
+use super::grid::sample_velocity;
+use super::grid::{Grid, Lattice, blend, sample_velocity_group};
 
 /// What the MacCormack correction needs of the forward pass at one node:
 /// the limiter bounds (smallest and largest of the 8 values the forward
@@ -48,8 +50,13 @@ fn part(layers: usize, parts: usize, p: usize) -> (usize, usize) {
 trait Tracer: Copy + Send + Sync {
     /// The tracing velocity at node `idx` (flat index `id`) of component c.
     fn at_node(&self, g: &Grid, c: usize, idx: [usize; 3], id: usize) -> [f64; 3];
-    /// The tracing velocity at `x` (m) for a node of component c.
+    /// The tracing velocity at `x` (m) for a node of component c (the
+    /// one-point form, the tests' reference for the group form).
+    #[cfg(test)]
     fn velocity(&self, c: usize, x: [f64; 3]) -> [f64; 3];
+    /// [`Tracer::velocity`] at each of `L` points, bit for bit, staged
+    /// over the points (see [`LANES`]).
+    fn velocity_group<const L: usize>(&self, c: usize, x: &[[f64; 3]; L]) -> [[f64; 3]; L];
 }
 
 /// The three components' samplers of one velocity field.
@@ -91,9 +98,14 @@ impl Tracer for Field<'_> {
         self.node_velocity(g, c, idx, id)
     }
 
-    #[inline(always)]
+    #[cfg(test)]
     fn velocity(&self, _c: usize, x: [f64; 3]) -> [f64; 3] {
         sample_velocity(self.lat, self.vel, x)
+    }
+
+    #[inline(always)]
+    fn velocity_group<const L: usize>(&self, _c: usize, x: &[[f64; 3]; L]) -> [[f64; 3]; L] {
+        sample_velocity_group(self.lat, self.vel, x)
     }
 }
 
@@ -112,9 +124,14 @@ impl Tracer for Colocated<'_> {
         self.vel[c][id]
     }
 
-    #[inline(always)]
+    #[cfg(test)]
     fn velocity(&self, c: usize, x: [f64; 3]) -> [f64; 3] {
         self.lat[c].sample3(self.vel[c], x)
+    }
+
+    #[inline(always)]
+    fn velocity_group<const L: usize>(&self, c: usize, x: &[[f64; 3]; L]) -> [[f64; 3]; L] {
+        self.lat[c].sample3_group(self.vel[c], x)
     }
 }
 
@@ -122,6 +139,13 @@ impl Tracer for Colocated<'_> {
 fn axpy(x: [f64; 3], a: f64, u: [f64; 3]) -> [f64; 3] {
     [x[0] + a * u[0], x[1] + a * u[1], x[2] + a * u[2]]
 }
+
+/// Nodes of one row traced together. Each node's trace is a chain of
+/// dependent steps (velocity, midpoint sample, foot, departure sample);
+/// staging [`LANES`] nodes' chains step by step gives the CPU independent
+/// work to overlap instead of waiting on one chain's loads and blends.
+/// Every node still does exactly the arithmetic of the one-node code.
+const LANES: usize = 4;
 
 /// The forward pass over z-layers `k0..` of component `c`: `out` gets the
 /// semi-Lagrangian value `A(φⁿ)` at every node (fixed nodes keep theirs),
@@ -149,31 +173,107 @@ fn forward_slab<T: Tracer>(
         for j in 0..d[1] {
             let y = oy + g.h * j as f64;
             let row = kl * s[2] + j * s[1];
-            for i in 0..d[0] {
-                let n = row + i;
-                let id = base + n;
-                if fixed[id] != 0 {
-                    out[n] = src[id];
-                    if let Some(r) = rec.as_deref_mut() {
-                        r[n] = [src[id], src[id], 0.0, 0.0, 0.0, 0.0];
-                    }
-                    continue;
+            let mut i0 = 0;
+            while i0 < d[0] {
+                // The last group of a row overlaps the one before (same
+                // inputs, so the same values are written twice); a row
+                // shorter than a group goes node by node.
+                let (first, lanes) = if d[0] >= LANES {
+                    (i0.min(d[0] - LANES), LANES)
+                } else {
+                    (i0, 1)
+                };
+                let row_at = Row {
+                    g,
+                    c,
+                    idx: [first, j, k0 + kl],
+                    n: row + first,
+                    id: base + row + first,
+                    x: [ox, y, z],
+                };
+                if lanes == LANES {
+                    forward_group::<T, LANES>(row_at, tracer, lat, src, fixed, dt, out, rec.as_deref_mut());
+                } else {
+                    forward_group::<T, 1>(row_at, tracer, lat, src, fixed, dt, out, rec.as_deref_mut());
                 }
-                let x = [ox + g.h * i as f64, y, z];
-                // RK2 midpoint back-trace; u1, the velocity at the node
-                // itself, is shared with the forward trace.
-                let u1 = tracer.at_node(g, c, [i, j, k0 + kl], id);
-                let ub = tracer.velocity(c, axpy(x, -0.5 * dt, u1));
-                let xb = axpy(x, -dt, ub);
-                let (v, lo, hi) = lat.sample_range(src, xb);
-                out[n] = v;
-                if let Some(r) = rec.as_deref_mut() {
-                    let uf = tracer.velocity(c, axpy(x, 0.5 * dt, u1));
-                    let (corner, t) = lat.corner(axpy(x, dt, uf));
-                    r[n] = [lo, hi, corner as f64, t[0], t[1], t[2]];
-                }
+                i0 = first + lanes;
             }
         }
+    }
+}
+
+/// Where a group of consecutive nodes of one row starts.
+#[derive(Clone, Copy)]
+struct Row<'a> {
+    g: &'a Grid,
+    c: usize,
+    /// Node index of the group's first node.
+    idx: [usize; 3],
+    /// Its index in the slab being written, and in the whole component.
+    n: usize,
+    id: usize,
+    /// x of the row's node 0 (not of the group's first node), y and z of
+    /// the row, m.
+    x: [f64; 3],
+}
+
+/// The forward pass at the `L` nodes of a row from `at` on, stage by stage
+/// over the nodes (see [`LANES`]).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn forward_group<T: Tracer, const L: usize>(
+    at: Row<'_>,
+    tracer: T,
+    lat: &Lattice,
+    src: &[f64],
+    fixed: &[u8],
+    dt: f64,
+    out: &mut [f64],
+    rec: Option<&mut [AdvRecord]>,
+) {
+    let h = at.g.h;
+    let mut x = [[0.0; 3]; L];
+    let mut u1 = [[0.0; 3]; L];
+    for l in 0..L {
+        x[l] = [at.x[0] + h * (at.idx[0] + l) as f64, at.x[1], at.x[2]];
+        let idx = [at.idx[0] + l, at.idx[1], at.idx[2]];
+        // RK2 midpoint back-trace; u1, the velocity at the node
+        // itself, is shared with the forward trace.
+        u1[l] = tracer.at_node(at.g, at.c, idx, at.id + l);
+    }
+    let mut mid = [[0.0; 3]; L];
+    for l in 0..L {
+        mid[l] = axpy(x[l], -0.5 * dt, u1[l]);
+    }
+    let ub = tracer.velocity_group(at.c, &mid);
+    let mut foot = [[0.0; 3]; L];
+    for l in 0..L {
+        foot[l] = axpy(x[l], -dt, ub[l]);
+    }
+    let sampled = lat.sample_range_group(src, &foot);
+    if let Some(r) = rec {
+        for l in 0..L {
+            mid[l] = axpy(x[l], 0.5 * dt, u1[l]);
+        }
+        let uf = tracer.velocity_group(at.c, &mid);
+        for l in 0..L {
+            foot[l] = axpy(x[l], dt, uf[l]);
+        }
+        let corners = lat.corner_group(&foot);
+        for l in 0..L {
+            let (n, id) = (at.n + l, at.id + l);
+            r[n] = if fixed[id] != 0 {
+                [src[id], src[id], 0.0, 0.0, 0.0, 0.0]
+            } else {
+                let (lo, hi) = (sampled[l].1, sampled[l].2);
+                let (corner, t) = corners[l];
+                [lo, hi, corner as f64, t[0], t[1], t[2]]
+            };
+        }
+    }
+    for l in 0..L {
+        let (n, id) = (at.n + l, at.id + l);
+        out[n] = if fixed[id] != 0 { src[id] } else { sampled[l].0 };
     }
 }
 
@@ -293,7 +393,7 @@ fn forward<T: Tracer>(
         Some([a, b, c]) => [a, b, c],
         None => Default::default(),
     };
-    std::thread::scope(|scope| {
+    rayon::scope(|scope| {
         for p in 0..threads {
             let mut mine: [(usize, &mut [f64], &mut [AdvRecord]); 3] = Default::default();
             for c in 0..3 {
@@ -316,7 +416,7 @@ fn forward<T: Tracer>(
             if p + 1 == threads {
                 work();
             } else {
-                scope.spawn(work);
+                scope.spawn(move |_| work());
             }
         }
     });
@@ -337,7 +437,7 @@ fn correct(
         let [a, b, c] = vel;
         [a, b, c]
     };
-    std::thread::scope(|scope| {
+    rayon::scope(|scope| {
         for p in 0..threads {
             let mut mine: [(usize, &mut [f64]); 3] = Default::default();
             for c in 0..3 {
@@ -356,7 +456,7 @@ fn correct(
             if p + 1 == threads {
                 work();
             } else {
-                scope.spawn(work);
+                scope.spawn(move |_| work());
             }
         }
     });
@@ -479,19 +579,80 @@ mod tests {
             (Advection::MacCormack, false),
             (Advection::MacCormackColocated, true),
         ] {
-            let mut fluid = swirl([7, 5, 9], advection);
-            let dt = 0.08;
-            let want = reference(&fluid, dt, colocated);
-            fluid.advect(dt);
+            // Rows of 8 and 7 nodes (groups of 4, the last one overlapping)
+            // and rows of 2 and 3 (shorter than a group: node by node).
+            for cells in [[7, 5, 9], [2, 4, 3]] {
+                let mut fluid = swirl(cells, advection);
+                let dt = 0.08;
+                let want = reference(&fluid, dt, colocated);
+                fluid.advect(dt);
+                for c in 0..3 {
+                    let err = fluid.vel[c]
+                        .iter()
+                        .zip(&want[c])
+                        .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+                    assert!(
+                        err < 1e-12,
+                        "{advection:?}, {cells:?}, component {c}: max difference {err:e}"
+                    );
+                }
+            }
+        }
+    }
+
+    /// The group samplers of the forward pass give, point by point, the
+    /// bits of the one-point samplers, inside the box, outside it (clamped)
+    /// and for a NaN coordinate (NaN, no panic).
+    #[test]
+    fn group_samples_are_the_one_point_samples_bit_for_bit() {
+        let fluid = swirl([7, 5, 9], Advection::MacCormack);
+        let g = fluid.g;
+        let lat = [Lattice::new(&g, 0), Lattice::new(&g, 1), Lattice::new(&g, 2)];
+        let field = Field {
+            lat: &lat,
+            vel: [&fluid.vel[0], &fluid.vel[1], &fluid.vel[2]],
+        };
+        let mut colo = [0, 1, 2].map(|c| vec![[0.0; 3]; g.len(c)]);
+        build_colocated(&g, field, &mut colo);
+        let colocated = Colocated {
+            lat: &lat,
+            vel: [&colo[0], &colo[1], &colo[2]],
+        };
+        // A fixed pseudo-random sequence over the box and a cell beyond it.
+        let mut seed = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let same = |a: f64, b: f64| a.to_bits() == b.to_bits();
+        for round in 0..200 {
+            let mut pts = [[0.0; 3]; LANES];
+            for p in &mut pts {
+                for d in 0..3 {
+                    let len = g.n[d] as f64 * g.h;
+                    p[d] = g.origin[d] - g.h + next() * (len + 2.0 * g.h);
+                }
+            }
+            if round == 0 {
+                pts[1][2] = f64::NAN;
+            }
             for c in 0..3 {
-                let err = fluid.vel[c]
-                    .iter()
-                    .zip(&want[c])
-                    .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
-                assert!(
-                    err < 1e-12,
-                    "{advection:?}, component {c}: max difference {err:e}"
-                );
+                let (vf, vc) = (field.velocity_group(c, &pts), colocated.velocity_group(c, &pts));
+                let ranges = lat[c].sample_range_group(&fluid.vel[c], &pts);
+                let corners = lat[c].corner_group(&pts);
+                for (l, &p) in pts.iter().enumerate() {
+                    let (wf, wc) = (field.velocity(c, p), colocated.velocity(c, p));
+                    let wr = lat[c].sample_range(&fluid.vel[c], p);
+                    let wk = lat[c].corner(p);
+                    for e in 0..3 {
+                        assert!(same(vf[l][e], wf[e]) && same(vc[l][e], wc[e]), "{p:?}");
+                        assert!(same(corners[l].1[e], wk.1[e]));
+                    }
+                    assert_eq!(corners[l].0, wk.0);
+                    assert!(same(ranges[l].0, wr.0) && same(ranges[l].1, wr.1) && same(ranges[l].2, wr.2));
+                }
             }
         }
     }

@@ -138,6 +138,7 @@ impl Lattice {
 
     /// The 8 stencil values around `x` (x fastest, then y, then z) and the
     /// blend weights along each axis.
+    #[cfg(test)]
     #[inline(always)]
     fn stencil(&self, data: &[f64], x: [f64; 3]) -> ([f64; 8], [f64; 3]) {
         let (base, t) = self.corner(x);
@@ -148,6 +149,7 @@ impl Lattice {
     /// (the co-located tracing velocity): one stencil, three blends with
     /// the same weights, each bit for bit the scalar trilinear sample of that
     /// vector component.
+    #[cfg(test)]
     #[inline(always)]
     pub(super) fn sample3(&self, data: &[[f64; 3]], x: [f64; 3]) -> [f64; 3] {
         let (base, t) = self.corner(x);
@@ -166,6 +168,7 @@ impl Lattice {
 
     /// The trilinear sample of `data` at `x`, with the smallest and largest of
     /// the 8 values blended (the MacCormack limiter's bounds).
+    #[cfg(test)]
     #[inline(always)]
     pub(super) fn sample_range(&self, data: &[f64], x: [f64; 3]) -> (f64, f64, f64) {
         let (v, t) = self.stencil(data, x);
@@ -175,6 +178,52 @@ impl Lattice {
         let hi = (v[0].max(v[1]).max(v[2].max(v[3]))).max(v[4].max(v[5]).max(v[6].max(v[7])));
         (blend(&v, &t), lo, hi)
     }
+    /// [`Lattice::corner`] at each of `L` points.
+    #[inline(always)]
+    pub(super) fn corner_group<const L: usize>(&self, x: &[[f64; 3]; L]) -> [(usize, [f64; 3]); L] {
+        let mut out = [(0, [0.0; 3]); L];
+        for l in 0..L {
+            out[l] = self.corner(x[l]);
+        }
+        out
+    }
+
+    /// [`Lattice::sample3`] at each of `L` points, bit for bit: all corners
+    /// first, then the gathers and blends, so the points' loads overlap.
+    #[inline(always)]
+    pub(super) fn sample3_group<const L: usize>(
+        &self,
+        data: &[[f64; 3]],
+        x: &[[f64; 3]; L],
+    ) -> [[f64; 3]; L] {
+        let corners = self.corner_group(x);
+        let mut out = [[0.0; 3]; L];
+        for l in 0..L {
+            let (base, t) = corners[l];
+            out[l] = blend3(&self.gather(data, base), &t);
+        }
+        out
+    }
+
+    /// [`Lattice::sample_range`] at each of `L` points, bit for bit, staged
+    /// as [`Lattice::sample3_group`].
+    #[inline(always)]
+    pub(super) fn sample_range_group<const L: usize>(
+        &self,
+        data: &[f64],
+        x: &[[f64; 3]; L],
+    ) -> [(f64, f64, f64); L] {
+        let corners = self.corner_group(x);
+        let mut out = [(0.0, 0.0, 0.0); L];
+        for l in 0..L {
+            let (base, t) = corners[l];
+            let v = self.gather(data, base);
+            let lo = (v[0].min(v[1]).min(v[2].min(v[3]))).min(v[4].min(v[5]).min(v[6].min(v[7])));
+            let hi = (v[0].max(v[1]).max(v[2].max(v[3]))).max(v[4].max(v[5]).max(v[6].max(v[7])));
+            out[l] = (blend(&v, &t), lo, hi);
+        }
+        out
+    }
 }
 
 /// Trilinear samples of the three components (`lat[c]` over `vel[c]`) at
@@ -183,6 +232,7 @@ impl Lattice {
 /// cell faces and the other two components' nodes at the same half-cell
 /// offset with the same node count, so 6 index/weight pairs serve the 3
 /// samples instead of 9.
+#[cfg(test)]
 #[inline(always)]
 pub(super) fn sample_velocity(lat: &[Lattice; 3], vel: [&[f64]; 3], x: [f64; 3]) -> [f64; 3] {
     let mut own = [(0, 0.0); 3];
@@ -202,6 +252,40 @@ pub(super) fn sample_velocity(lat: &[Lattice; 3], vel: [&[f64]; 3], x: [f64; 3])
             t[d] = w;
         }
         u[c] = blend(&l.gather(vel[c], base), &t);
+    }
+    u
+}
+
+/// [`sample_velocity`] at each of `L` points, bit for bit: the axis
+/// arithmetic of every point first, then per component the gathers and
+/// blends of all points, so that independent loads and blends overlap.
+#[inline(always)]
+pub(super) fn sample_velocity_group<const L: usize>(
+    lat: &[Lattice; 3],
+    vel: [&[f64]; 3],
+    x: &[[f64; 3]; L],
+) -> [[f64; 3]; L] {
+    let mut own = [[(0, 0.0); 3]; L];
+    let mut half = [[(0, 0.0); 3]; L];
+    for l in 0..L {
+        for d in 0..3 {
+            own[l][d] = lat[d].axis(d, x[l][d]);
+            half[l][d] = lat[(d + 1) % 3].axis(d, x[l][d]);
+        }
+    }
+    let mut u = [[0.0; 3]; L];
+    for c in 0..3 {
+        let lc = &lat[c];
+        for l in 0..L {
+            let mut base = 0;
+            let mut t = [0.0; 3];
+            for d in 0..3 {
+                let (f, w) = if d == c { own[l][d] } else { half[l][d] };
+                base += f * lc.stride[d];
+                t[d] = w;
+            }
+            u[l][c] = blend(&lc.gather(vel[c], base), &t);
+        }
     }
     u
 }
