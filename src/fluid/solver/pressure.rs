@@ -109,27 +109,31 @@ pub(super) fn sub_grad(g: &Grid, fixed: &[Vec<u8>; 3], vel: &mut [Vec<f64>; 3], 
         let d = g.dims[c];
         let s = g.strides(c);
         let fixed = &fixed[c];
+        let (nc, sc) = (n[c], cs[c]);
         vel[c].par_chunks_mut(s[2]).enumerate().for_each(|(k, slab)| {
             for j in 0..d[1] {
+                // Node (i, j, k) sits between the cells with flat indices
+                // `cell − cs[c]` (low side) and `cell` (high side, the
+                // node's own index; past the box on the high face, where
+                // only the low side is read).
+                let row_cell = j * cs[1] + k * cs[2];
                 for i in 0..d[0] {
                     let nn = i + j * s[1];
                     if fixed[nn + k * s[2]] != 0 {
                         continue;
                     }
-                    let ix = [i, j, k];
-                    let ic = ix[c];
-                    // The cell on the high side has the node's index, the low side one less.
-                    let cell = |m: usize| {
-                        let mut q = ix;
-                        q[c] = m;
-                        f[q[0] * cs[0] + q[1] * cs[1] + q[2] * cs[2]]
+                    let ic = match c {
+                        0 => i,
+                        1 => j,
+                        _ => k,
                     };
+                    let cell = row_cell + i;
                     let diff = if ic == 0 {
-                        2.0 * cell(0)
-                    } else if ic == n[c] {
-                        -2.0 * cell(n[c] - 1)
+                        2.0 * f[cell]
+                    } else if ic == nc {
+                        -2.0 * f[cell - sc]
                     } else {
-                        cell(ic) - cell(ic - 1)
+                        f[cell] - f[cell - sc]
                     };
                     slab[nn] -= diff * scale;
                 }
