@@ -500,35 +500,48 @@ fn maccormack_advection_is_less_diffusive_and_bounded() {
     );
 }
 
-/// MacCormack steps with an immersed disk give bit-identical flows on 1 and
-/// 3 rayon threads.
+/// MacCormack steps with an immersed disk give bit-identical flows on 1, 2
+/// and 3 rayon threads, with either tracing velocity (the advection's slab
+/// parts, its row groups with their overlapping last group — rows of 17
+/// and 16 nodes — and the projection's passes).
 #[test]
 fn maccormack_steps_do_not_depend_on_the_thread_count() {
-    let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap();
-        pool.install(|| {
-            let mut fluid = Fluid::new(tunnel([16, 8, 8], 0.1, 1.0, 1e-3, Boundary::Slip)).unwrap();
-            let (m, p) = disk_surface(0.2, 3, [0.5, 0.4, 0.4]).unwrap();
-            let mut body = Markers::new(&m, p, 0.0);
-            let mut ib = IbCoupler::new(IbParams::default()).unwrap();
-            for _ in 0..4 {
-                let dt = fluid.stable_dt();
-                fluid.advance_momentum(dt).unwrap();
-                body.exchange(&mut ib, &mut fluid, dt).unwrap();
-                fluid.project(dt).unwrap();
-            }
-            (0..3).map(|c| fluid.velocity(c).to_vec()).collect::<Vec<_>>()
-        })
-    };
-    let (a, b) = (run(1), run(3));
-    assert!(
-        a[0].iter().any(|&u| (u - 1.0).abs() > 1e-3),
-        "the disk did nothing"
-    );
-    assert_eq!(a, b);
+    for advection in [Advection::MacCormack, Advection::MacCormackColocated] {
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                let params = FluidParams {
+                    advection,
+                    ..tunnel([16, 8, 8], 0.1, 1.0, 1e-3, Boundary::Slip)
+                };
+                let mut fluid = Fluid::new(params).unwrap();
+                let (m, p) = disk_surface(0.2, 3, [0.5, 0.4, 0.4]).unwrap();
+                let mut body = Markers::new(&m, p, 0.0);
+                let mut ib = IbCoupler::new(IbParams::default()).unwrap();
+                for _ in 0..4 {
+                    let dt = fluid.stable_dt();
+                    fluid.advance_momentum(dt).unwrap();
+                    body.exchange(&mut ib, &mut fluid, dt).unwrap();
+                    fluid.project(dt).unwrap();
+                }
+                (0..3).map(|c| fluid.velocity(c).to_vec()).collect::<Vec<_>>()
+            })
+        };
+        let a = run(1);
+        assert!(
+            a[0].iter().any(|&u| (u - 1.0).abs() > 1e-3),
+            "{advection:?}: the disk did nothing"
+        );
+        for threads in [2, 3] {
+            assert!(
+                a == run(threads),
+                "{advection:?}: {threads} threads differ from 1"
+            );
+        }
+    }
 }
 
 /// A held disk in a small fluid box; `fluid_fields` is appended to the

@@ -1,9 +1,12 @@
 //! Advection of the momentum: semi-Lagrangian or limited MacCormack.
 //!
 //! Both passes visit every node of the three components once, in z-slabs
-//! spread over `std::thread::scope` threads. Each node's result depends only
-//! on the field before the pass, never on a neighbour's new value, so the
-//! slab split (and the thread count) cannot change a bit of the result.
+//! spread over rayon's pool (one part per thread, spawned in a
+//! `rayon::scope`: the pool's own workers run them, so no idle worker spins
+//! against a separate thread). Each node's result depends only on the field
+//! before the pass, never on a neighbour's new value, so the slab split (and
+//! the thread count) cannot change a bit of the result. Within a row the
+//! forward pass traces [`LANES`] nodes together, stage by stage.
 //!
 //! The tracing velocity (the velocity the characteristics follow) of a
 //! component's node is sampled from the staggered components (the default
@@ -145,7 +148,7 @@ fn axpy(x: [f64; 3], a: f64, u: [f64; 3]) -> [f64; 3] {
 /// staging [`LANES`] nodes' chains step by step gives the CPU independent
 /// work to overlap instead of waiting on one chain's loads and blends.
 /// Every node still does exactly the arithmetic of the one-node code.
-const LANES: usize = 4;
+const LANES: usize = 8;
 
 /// The forward pass over z-layers `k0..` of component `c`: `out` gets the
 /// semi-Lagrangian value `A(φⁿ)` at every node (fixed nodes keep theirs),

@@ -118,7 +118,9 @@ impl Lattice {
     #[inline(always)]
     fn axis(&self, d: usize, xd: f64) -> (usize, f64) {
         let q = (xd * self.inv_h - self.shift[d]).clamp(0.0, self.top[d]);
-        let f = (q as usize).min(self.base_max[d]);
+        // Through i32 (q ≤ top < 2³¹, and NaN casts to 0 either way): the
+        // same integer, fewer instructions than the saturating u64 cast.
+        let f = (q as i32 as usize).min(self.base_max[d]);
         (f, q - f as f64)
     }
 
