@@ -46,7 +46,7 @@
 
 use super::broad::{Candidates, Prims, swept_boxes};
 use super::hash::Aabb;
-use super::narrow::{ccd_edge_edge, ccd_vertex_triangle, resolve_pair};
+use super::narrow::{BOUND_SLACK, Dist, cannot_cross, ccd_edge_edge, ccd_vertex_triangle, resolve_pair};
 use crate::sim::World;
 use crate::sim::vec3::{add, at, cross, dot, norm, scale, sub};
 
@@ -123,6 +123,25 @@ pub(super) struct Cloth<'a> {
     pub(super) mu: f64,
 }
 
+/// What the sweeps leave for the re-query: the kept pairs with their
+/// continuous-check marks and what the filter learnt of their distances
+/// (`narrow::Dist`), each vertex's displacement over the step as the filter
+/// saw it (`disp`) and the distance the sweeps' corrections moved it since
+/// (`shift`), and how far corrections may move a vertex before pairs the
+/// filter found far apart need checking again (`safe_shift`, m): a pair the
+/// filter did not mark for the continuous check was at least 2δ + 2
+/// `safe_shift` + ε apart at the start of the step (δ its vertices' largest
+/// displacement), or its swept boxes at least that far apart, or it was not
+/// in the list (boxes farther apart than h), so while no vertex moved by
+/// `safe_shift` it cannot cross.
+pub(super) struct Sweeps<'a> {
+    pub(super) vt: (&'a [[u32; 2]], &'a [bool], &'a [Dist]),
+    pub(super) ee: (&'a [[u32; 2]], &'a [bool], &'a [Dist]),
+    pub(super) disp: &'a [f64],
+    pub(super) shift: &'a [f64],
+    pub(super) safe_shift: f64,
+}
+
 /// Scratch and counters of the robust pass; owned by the self-collider, so
 /// nothing allocates once the buffers have grown.
 #[derive(Debug, Clone)]
@@ -191,9 +210,17 @@ impl ImpactZones {
         list: &mut Candidates,
         cloth: Cloth,
         have_prev: bool,
+        sweeps: Sweeps,
     ) -> usize {
         self.last = ImpactStats::default();
         if !self.enabled || !have_prev || cloth.x_prev.len() != world.state.x.len() {
+            return 0;
+        }
+        if self.requery_passes > 0 && nothing_crosses(world, &cloth, &sweeps) {
+            // What the first re-query pass would find: nothing.
+            self.last.requery_passes = 1;
+            let last = self.last;
+            self.total.add(&last);
             return 0;
         }
         let mut changes = 0;
@@ -510,6 +537,55 @@ impl ImpactZones {
             }
         }
     }
+}
+
+/// Whether the first re-query pass would find no crossing, decided from
+/// what the sweeps know: no vertex was moved by `safe_shift` (so only the
+/// pairs marked for the continuous check can cross, see `Sweeps`), and each
+/// marked pair is either too far apart at the start for its vertices' moves
+/// (`cannot_cross`) or checked exactly here, as `check_pair` would. Nothing
+/// is moved, so the answer is the pass's, and the pass (which gathers the
+/// whole list) is skipped.
+fn nothing_crosses(world: &World, cloth: &Cloth, sweeps: &Sweeps) -> bool {
+    let limit = sweeps.safe_shift;
+    // Written so that NaN counts as moved.
+    if !sweeps.shift.iter().all(|&s| s < limit) {
+        return false;
+    }
+    let (h, eps) = (cloth.h, 1e-3 * cloth.h);
+    let threshold = eps + BOUND_SLACK * h;
+    let (x, xp) = (&world.state.x, cloth.x_prev);
+    let pair = |i: u32| [at(xp, i as usize), at(x, i as usize)];
+    let crosses = |idx: [u32; 4], split: usize, d: Dist| {
+        if cannot_cross(d, sweeps.disp, sweeps.shift, idx.map(|i| i as usize), threshold)
+            || !swept_boxes_meet(&idx[..split], &idx[split..], xp, x, eps)
+        {
+            return false;
+        }
+        let p = idx.map(pair);
+        if split == 1 {
+            ccd_vertex_triangle(p[0], p[1], p[2], p[3], eps).is_some()
+        } else {
+            ccd_edge_edge(p[0], p[1], p[2], p[3], eps).is_some()
+        }
+    };
+    let (vt, vt_ccd, vt_d) = sweeps.vt;
+    for k in 0..vt.len() {
+        let [v, t] = vt[k];
+        let tv = cloth.tris[t as usize];
+        if vt_ccd[k] && crosses([v, tv[0], tv[1], tv[2]], 1, vt_d[k]) {
+            return false;
+        }
+    }
+    let (ee, ee_ccd, ee_d) = sweeps.ee;
+    for k in 0..ee.len() {
+        let [e, f] = ee[k];
+        let (e, f) = (cloth.edges[e as usize], cloth.edges[f as usize]);
+        if ee_ccd[k] && crosses([e[0], e[1], f[0], f[1]], 2, ee_d[k]) {
+            return false;
+        }
+    }
+    true
 }
 
 /// Whether the boxes swept by primitives a and b (vertex ids; start

@@ -291,10 +291,20 @@ pub(crate) fn ccd_edge_edge(
     None
 }
 
+/// What `resolve_pair` changed.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Resolved {
+    /// The separation deficit corrected, m.
+    pub(crate) deficit: f64,
+    /// How far each of the four vertices was moved, m (0 when only its
+    /// velocity changed).
+    pub(crate) moved: [f64; 4],
+}
+
 /// Pushes the pair (vertices `idx`, weights `c`) apart along `n` to
 /// separation `h`, removes the approaching normal velocity and applies
 /// Coulomb friction; position and velocity changes are split by inverse mass.
-/// Returns whether anything changed and the separation deficit corrected, m.
+/// Returns what changed, or None when nothing did.
 pub(crate) fn resolve_pair(
     world: &mut World,
     idx: [usize; 4],
@@ -302,7 +312,7 @@ pub(crate) fn resolve_pair(
     n: [f64; 3],
     h: f64,
     mu: f64,
-) -> Option<f64> {
+) -> Option<Resolved> {
     let im = world.inv_mass();
     let wim = [im[idx[0]], im[idx[1]], im[idx[2]], im[idx[3]]];
     let denom: f64 = (0..4).map(|k| c[k] * c[k] * wim[k]).sum();
@@ -319,13 +329,16 @@ pub(crate) fn resolve_pair(
     let s = dot(sep, n);
     let mut changed = false;
     let deficit = (h - s).max(0.0);
+    let mut moved = [0.0; 4];
     if s < h {
         let delta = (h - s) / denom;
+        let n_len = norm(n);
         for k in 0..4 {
             let d = c[k] * wim[k] * delta;
             for j in 0..3 {
                 world.state.x[3 * idx[k] + j] += d * n[j];
             }
+            moved[k] = d.abs() * n_len;
         }
         changed = true;
     }
@@ -347,5 +360,51 @@ pub(crate) fn resolve_pair(
         }
         changed = true;
     }
-    changed.then_some(deficit)
+    changed.then_some(Resolved { deficit, moved })
+}
+
+/// Margin (in units of h) by which the distance bounds of the sweeps and of
+/// the re-query's shortcut (`stays_apart`, `cannot_cross`)
+/// must clear a threshold before an exact test is skipped: a hundred times
+/// the filter's cache slack (`self_collision`), still far below any distance that matters, so a skipped
+/// test is one whose answer is certain.
+pub(crate) const BOUND_SLACK: f64 = 1e-4;
+
+/// What the filter learnt of a pair's distances: `[end, start]`, a lower
+/// bound of the distance at the end of the step as `prune` saw it (the exact
+/// distance, or the cache's bound when that decided), and the exact distance
+/// at the start of the step (−∞ when not computed; always computed for the
+/// pairs marked for the continuous check).
+pub(crate) type Dist = [f64; 2];
+
+/// The largest of `f(i)` over the pair's vertices, NaN if one is (where
+/// `f64::max` would drop it).
+#[inline]
+fn max_of(idx: [usize; 4], f: impl Fn(usize) -> f64) -> f64 {
+    idx.iter().fold(0.0, |m, &i| {
+        let v = f(i);
+        if v > m || v.is_nan() { v } else { m }
+    })
+}
+
+/// Whether a pair whose distance at the end was at least `d[0]` when `prune`
+/// looked is still at least `threshold` apart, its vertices having moved by
+/// at most `shift` since: point–triangle and segment–segment distances
+/// change by at most twice the largest displacement of the four points. Then
+/// its exact proximity test would say "apart" too, and is skipped (NaN
+/// bounds never skip).
+#[inline]
+pub(crate) fn stays_apart(d: Dist, shift: &[f64], idx: [usize; 4], threshold: f64) -> bool {
+    d[0] - 2.0 * max_of(idx, |i| shift[i]) >= threshold
+}
+
+/// Whether a pair `d[1]` apart at the start of the step cannot come within
+/// `threshold` during it: every vertex moves along a straight line by at
+/// most its `disp` (start to the end `prune` saw) plus its `shift` (the
+/// corrections since), so the distance stays above `d[1]` less twice the
+/// largest of those. Then the continuous check finds no crossing and is
+/// skipped (NaN bounds never skip).
+#[inline]
+pub(crate) fn cannot_cross(d: Dist, disp: &[f64], shift: &[f64], idx: [usize; 4], threshold: f64) -> bool {
+    d[1] - 2.0 * max_of(idx, |i| disp[i] + shift[i]) > threshold
 }

@@ -7,9 +7,10 @@ use rayon::prelude::*;
 use super::SelfCollisionSpec;
 use super::broad::{Candidates, Prims, swept_boxes};
 use super::hash::Aabb;
-use super::impact::{Cloth, ImpactZones};
+use super::impact::{Cloth, ImpactZones, Sweeps};
 use super::narrow::{
-    ccd_edge_edge, ccd_vertex_triangle, closest_on_triangle, closest_segments, resolve_pair,
+    BOUND_SLACK, Dist, Resolved, cannot_cross, ccd_edge_edge, ccd_vertex_triangle, closest_on_triangle,
+    closest_segments, resolve_pair, stays_apart,
 };
 use super::obstacle::sign;
 use crate::sim::World;
@@ -34,8 +35,9 @@ const CACHE_SLACK: f64 = 1e-6;
 
 /// Pairs per chunk of the parallel filter. Fixed, so the chunks (and every
 /// result) do not depend on the thread count; lists shorter than one chunk
-/// run on the calling thread.
-const FILTER_CHUNK: usize = 2048;
+/// run on the calling thread. Small enough that the few thousand pairs of a
+/// folded 625-vertex cloth keep two threads busy.
+pub(crate) const FILTER_CHUNK: usize = 512;
 
 /// `prune`'s verdict on a listed pair (bit flags).
 const BROAD: u8 = 1;
@@ -142,6 +144,15 @@ pub(crate) struct SelfCollider {
     keys_gen: u64,
     vt_flags: Vec<u8>,
     ee_flags: Vec<u8>,
+    /// Per listed pair, then per kept pair (aligned with `vt` / `ee`): what
+    /// the filter learnt of its distances, `[end, start]` (see `Dist`).
+    vt_dist: Vec<Dist>,
+    ee_dist: Vec<Dist>,
+    vt_d: Vec<Dist>,
+    ee_d: Vec<Dist>,
+    /// Per vertex: the sum of the distances the sweeps' corrections moved it
+    /// since `prune` (a bound on how far it is from where `prune` saw it).
+    shift: Vec<f64>,
     /// The active set of the sweeps: `clock` counts corrections within one
     /// `apply`, `touched[v]` is the clock of the last correction that moved
     /// vertex v, and `*_seen[k]` the clock at which pair k was last looked
@@ -191,6 +202,11 @@ impl SelfCollider {
             keys_gen: u64::MAX,
             vt_flags: Vec::new(),
             ee_flags: Vec::new(),
+            vt_dist: Vec::new(),
+            ee_dist: Vec::new(),
+            vt_d: Vec::new(),
+            ee_d: Vec::new(),
+            shift: Vec::new(),
             clock: 1,
             touched: Vec::new(),
             vt_seen: Vec::new(),
@@ -231,26 +247,32 @@ impl SelfCollider {
             h: self.h,
             have_prev,
         };
-        run_chunks(&self.list.vt, &mut self.vt_cache, &mut self.vt_flags, |p, c| {
-            f.filter_vt(p, c)
-        });
-        run_chunks(&self.list.ee, &mut self.ee_cache, &mut self.ee_flags, |p, c| {
-            f.filter_ee(p, c)
-        });
+        run_chunks(
+            &self.list.vt,
+            &mut self.vt_cache,
+            (&mut self.vt_flags, &mut self.vt_dist),
+            |p, c| f.filter_vt(p, c),
+        );
+        run_chunks(
+            &self.list.ee,
+            &mut self.ee_cache,
+            (&mut self.ee_flags, &mut self.ee_dist),
+            |p, c| f.filter_ee(p, c),
+        );
         let mut n_broad = (0, 0);
         n_broad.0 = compact(
-            &self.list.vt,
-            &self.vt_flags,
+            (&self.list.vt, &self.vt_flags, &self.vt_dist),
             &mut self.vt,
             &mut self.vt_ccd,
             &mut self.vt_seen,
+            &mut self.vt_d,
         );
         n_broad.1 = compact(
-            &self.list.ee,
-            &self.ee_flags,
+            (&self.list.ee, &self.ee_flags, &self.ee_dist),
             &mut self.ee,
             &mut self.ee_ccd,
             &mut self.ee_seen,
+            &mut self.ee_d,
         );
         self.n_broad = n_broad;
         self.vt_ccd_seen.clear();
@@ -321,11 +343,13 @@ impl SelfCollider {
         }));
     }
 
-    /// Marks the vertices of a pair just corrected (the active set).
-    fn touch(&mut self, idx: [usize; 4]) {
+    /// Marks the vertices of a pair just corrected (the active set) and adds
+    /// how far each moved to its `shift`.
+    fn touch(&mut self, idx: [usize; 4], r: &Resolved) {
         self.clock += 1;
-        for i in idx {
+        for (k, &i) in idx.iter().enumerate() {
             self.touched[i] = self.clock;
+            self.shift[i] += r.moved[k];
         }
     }
 
@@ -348,14 +372,17 @@ impl SelfCollider {
                 continue;
             }
             self.vt_ccd_seen[k] = self.clock;
+            if cannot_cross(self.vt_d[k], &self.disp, &self.shift, idx, eps + BOUND_SLACK * h) {
+                continue;
+            }
             let x = &world.state.x;
             let xp = &self.x_prev;
             let pair = |i: usize| [at(xp, i), at(x, i)];
             if let Some(hit) =
                 ccd_vertex_triangle(pair(idx[0]), pair(idx[1]), pair(idx[2]), pair(idx[3]), eps)
-                && resolve_pair(world, idx, hit.c, hit.n, h, mu).is_some()
+                && let Some(r) = resolve_pair(world, idx, hit.c, hit.n, h, mu)
             {
-                self.touch(idx);
+                self.touch(idx, &r);
                 hits += 1;
             }
         }
@@ -370,13 +397,16 @@ impl SelfCollider {
                 continue;
             }
             self.ee_ccd_seen[k] = self.clock;
+            if cannot_cross(self.ee_d[k], &self.disp, &self.shift, idx, eps + BOUND_SLACK * h) {
+                continue;
+            }
             let x = &world.state.x;
             let xp = &self.x_prev;
             let pair = |i: usize| [at(xp, i), at(x, i)];
             if let Some(hit) = ccd_edge_edge(pair(idx[0]), pair(idx[1]), pair(idx[2]), pair(idx[3]), eps)
-                && resolve_pair(world, idx, hit.c, hit.n, h, mu).is_some()
+                && let Some(r) = resolve_pair(world, idx, hit.c, hit.n, h, mu)
             {
-                self.touch(idx);
+                self.touch(idx, &r);
                 hits += 1;
             }
         }
@@ -401,6 +431,9 @@ impl SelfCollider {
                 continue;
             }
             self.vt_seen[k] = self.clock;
+            if stays_apart(self.vt_d[k], &self.shift, idx, h_in + BOUND_SLACK * h) {
+                continue;
+            }
             let [v, a, b, c] = idx;
             let x = &world.state.x;
             let p = at(x, v);
@@ -425,10 +458,10 @@ impl SelfCollider {
                 }
                 scale(nt, sign(dot(sub(at(xp, v), q0), nt)) / l)
             };
-            if let Some(deficit) = resolve_pair(world, idx, [1.0, -w[0], -w[1], -w[2]], n, h, mu) {
-                self.touch(idx);
+            if let Some(r) = resolve_pair(world, idx, [1.0, -w[0], -w[1], -w[2]], n, h, mu) {
+                self.touch(idx, &r);
                 n_prox += 1;
-                if deficit > SETTLED * h {
+                if r.deficit > SETTLED * h {
                     hits += 1;
                 }
             }
@@ -441,14 +474,17 @@ impl SelfCollider {
                 continue;
             }
             self.ee_seen[k] = self.clock;
+            if stays_apart(self.ee_d[k], &self.shift, idx, h_in + BOUND_SLACK * h) {
+                continue;
+            }
             let x = &world.state.x;
             let Some((c, n)) = edge_contact(x, idx, h_in, h) else {
                 continue;
             };
-            if let Some(deficit) = resolve_pair(world, idx, c, n, h, mu) {
-                self.touch(idx);
+            if let Some(r) = resolve_pair(world, idx, c, n, h, mu) {
+                self.touch(idx, &r);
                 n_prox += 1;
-                if deficit > SETTLED * h {
+                if r.deficit > SETTLED * h {
                     hits += 1;
                 }
             }
@@ -488,6 +524,8 @@ impl SelfCollider {
         self.clock = 1;
         self.touched.clear();
         self.touched.resize(world.n_verts(), 0);
+        self.shift.clear();
+        self.shift.resize(world.n_verts(), 0.0);
         for sweep in 0..SELF_ITERS {
             let backward = (sweep + step_parity) % 2 == 1;
             let mut hits = 0;
@@ -513,7 +551,16 @@ impl SelfCollider {
             h,
             mu: self.mu,
         };
-        n_ccd += self.impact.settle(world, &mut self.list, cloth, have_prev);
+        let sweeps = Sweeps {
+            vt: (&self.vt, &self.vt_ccd, &self.vt_d),
+            ee: (&self.ee, &self.ee_ccd, &self.ee_d),
+            disp: &self.disp,
+            shift: &self.shift,
+            safe_shift: safe_shift(h),
+        };
+        n_ccd += self
+            .impact
+            .settle(world, &mut self.list, cloth, have_prev, sweeps);
         (n_prox, n_ccd)
     }
 
@@ -536,6 +583,17 @@ impl SelfCollider {
     }
 }
 
+/// How far the sweeps' corrections may move a vertex before the pairs the
+/// filter found far apart need the re-query (`impact::Sweeps`): those were
+/// at least 2δ + `CCD_MARGIN` h apart at the start of the step, or their
+/// swept boxes h apart, and must stay more than the crossing tolerance
+/// (10⁻³ h) apart when each vertex moves up to this much more; a tenth of
+/// the margin to spare.
+#[inline]
+fn safe_shift(h: f64) -> f64 {
+    0.9 * 0.5 * (CCD_MARGIN - 1e-3) * h
+}
+
 /// h less a round-off: a pair at h within it counts as settled.
 #[inline]
 fn inner_thickness(h: f64) -> f64 {
@@ -555,17 +613,44 @@ fn stale(touched: &[u32], idx: [usize; 4], seen: u32) -> bool {
 /// `h_in`; None otherwise.
 #[inline]
 fn edge_contact(x: &[f64], idx: [usize; 4], h_in: f64, h: f64) -> Option<([f64; 4], [f64; 3])> {
+    segment_gap(x, idx).contact(h_in, h)
+}
+
+/// The closest points of edges (idx[0], idx[1]) and (idx[2], idx[3]) at `x`:
+/// their parameters, the separation vector and its length.
+struct SegmentGap {
+    s: f64,
+    r: f64,
+    d_vec: [f64; 3],
+    d: f64,
+}
+
+#[inline]
+fn segment_gap(x: &[f64], idx: [usize; 4]) -> SegmentGap {
     let (p1, p2, q1, q2) = (at(x, idx[0]), at(x, idx[1]), at(x, idx[2]), at(x, idx[3]));
     let (s, r) = closest_segments(p1, p2, q1, q2);
-    if s <= 0.0 || s >= 1.0 || r <= 0.0 || r >= 1.0 {
-        return None;
-    }
     let d_vec = sub(lerp(p1, p2, s), lerp(q1, q2, r));
-    let d = norm(d_vec);
-    if d.is_nan() || d >= h_in || d <= 1e-12 * h {
-        return None;
+    SegmentGap {
+        s,
+        r,
+        d_vec,
+        d: norm(d_vec),
     }
-    Some(([1.0 - s, s, -(1.0 - r), -r], scale(d_vec, 1.0 / d)))
+}
+
+impl SegmentGap {
+    /// See `edge_contact`.
+    #[inline]
+    fn contact(&self, h_in: f64, h: f64) -> Option<([f64; 4], [f64; 3])> {
+        let (s, r, d) = (self.s, self.r, self.d);
+        if s <= 0.0 || s >= 1.0 || r <= 0.0 || r >= 1.0 {
+            return None;
+        }
+        if d.is_nan() || d >= h_in || d <= 1e-12 * h {
+            return None;
+        }
+        Some(([1.0 - s, s, -(1.0 - r), -r], scale(self.d_vec, 1.0 / d)))
+    }
 }
 
 /// The shape of a vertex–triangle pair relative to its vertex.
@@ -603,9 +688,9 @@ struct Filter<'a> {
 }
 
 impl Filter<'_> {
-    fn filter_vt(&self, [v, t]: [u32; 2], cache: &mut PairCache) -> u8 {
+    fn filter_vt(&self, [v, t]: [u32; 2], cache: &mut PairCache) -> (u8, Dist) {
         if !self.tri_box[t as usize].overlaps(&self.vbox[v as usize]) {
-            return 0;
+            return (0, NO_DIST);
         }
         let tv = self.tris[t as usize];
         let idx = [v as usize, tv[0] as usize, tv[1] as usize, tv[2] as usize];
@@ -629,30 +714,29 @@ impl Filter<'_> {
             *cache = PairCache { d, rel: shape };
             (d, d)
         };
-        let ccd = self.have_prev && {
+        let (ccd, d_start) = if self.have_prev {
             let delta = idx.iter().map(|&i| self.disp[i]).fold(0.0, f64::max);
             let reach = 2.0 * delta + CCD_MARGIN * h;
             // The distance at the start is at least the end's less 2δ.
             let far = known - 2.0 * delta > reach + slack
                 || cache.lower_vt(&vt_shape(self.xp, idx)) > reach + slack;
-            !far && exact(self.xp) <= reach
+            let d0 = if far { f64::NEG_INFINITY } else { exact(self.xp) };
+            (!far && d0 <= reach, d0)
+        } else {
+            (false, f64::NEG_INFINITY)
         };
-        filter_flags(d_end < 2.0 * h, ccd, d_end >= inner_thickness(h))
+        let flags = filter_flags(d_end < 2.0 * h, ccd, d_end >= inner_thickness(h));
+        (flags, [known, d_start])
     }
 
-    fn filter_ee(&self, [e, f]: [u32; 2], cache: &mut PairCache) -> u8 {
+    fn filter_ee(&self, [e, f]: [u32; 2], cache: &mut PairCache) -> (u8, Dist) {
         let mut eb = self.edge_box[e as usize];
         eb.inflate(self.h);
         if !eb.overlaps(&self.edge_box[f as usize]) {
-            return 0;
+            return (0, NO_DIST);
         }
         let (ev, fv) = (self.edges[e as usize], self.edges[f as usize]);
         let idx = [ev[0] as usize, ev[1] as usize, fv[0] as usize, fv[1] as usize];
-        let exact = |x: &[f64]| {
-            let (p1, p2, q1, q2) = (at(x, idx[0]), at(x, idx[1]), at(x, idx[2]), at(x, idx[3]));
-            let (s, r) = closest_segments(p1, p2, q1, q2);
-            norm(sub(lerp(p1, p2, s), lerp(q1, q2, r)))
-        };
         let h = self.h;
         let slack = CACHE_SLACK * h;
         let shape = ee_shape(self.x, idx);
@@ -660,18 +744,27 @@ impl Filter<'_> {
         let (d_end, known, clean) = if lower >= 2.0 * h + slack {
             (f64::INFINITY, lower, true)
         } else {
-            let d = exact(self.x);
+            // One closest-point query gives the distance and the contact.
+            let gap = segment_gap(self.x, idx);
+            let d = gap.d;
             *cache = PairCache { d, rel: shape };
-            (d, d, edge_contact(self.x, idx, inner_thickness(h), h).is_none())
+            (d, d, gap.contact(inner_thickness(h), h).is_none())
         };
-        let ccd = self.have_prev && {
+        let (ccd, d_start) = if self.have_prev {
             let delta = idx.iter().map(|&i| self.disp[i]).fold(0.0, f64::max);
             let reach = 2.0 * delta + CCD_MARGIN * h;
             let far = known - 2.0 * delta > reach + slack
                 || cache.lower_ee(&ee_shape(self.xp, idx)) > reach + slack;
-            !far && exact(self.xp) <= reach
+            let d0 = if far {
+                f64::NEG_INFINITY
+            } else {
+                segment_gap(self.xp, idx).d
+            };
+            (!far && d0 <= reach, d0)
+        } else {
+            (false, f64::NEG_INFINITY)
         };
-        filter_flags(d_end < 2.0 * h, ccd, clean)
+        (filter_flags(d_end < 2.0 * h, ccd, clean), [known, d_start])
     }
 }
 
@@ -693,56 +786,64 @@ fn filter_flags(near: bool, ccd: bool, clean: bool) -> u8 {
     flags
 }
 
-/// `flags[k] = verdict(pairs[k], &mut cache[k])` for every listed pair, in
-/// fixed chunks on the session's threads (each result depends on its pair
-/// alone, so the thread count cannot change it).
+/// A pair the box test dropped: nothing learnt.
+const NO_DIST: Dist = [f64::NEG_INFINITY; 2];
+
+/// `(flags[k], dist[k]) = verdict(pairs[k], &mut cache[k])` for every listed
+/// pair, in fixed chunks on the session's threads (each result depends on
+/// its pair alone, so the thread count cannot change it).
 fn run_chunks(
     pairs: &[[u32; 2]],
     cache: &mut [PairCache],
-    flags: &mut Vec<u8>,
-    verdict: impl Fn([u32; 2], &mut PairCache) -> u8 + Sync,
+    (flags, dist): (&mut Vec<u8>, &mut Vec<Dist>),
+    verdict: impl Fn([u32; 2], &mut PairCache) -> (u8, Dist) + Sync,
 ) {
     flags.clear();
     flags.resize(pairs.len(), 0);
-    let chunk = |p: &[[u32; 2]], c: &mut [PairCache], f: &mut [u8]| {
+    dist.clear();
+    dist.resize(pairs.len(), NO_DIST);
+    let chunk = |p: &[[u32; 2]], c: &mut [PairCache], f: &mut [u8], d: &mut [Dist]| {
         for k in 0..p.len() {
-            f[k] = verdict(p[k], &mut c[k]);
+            (f[k], d[k]) = verdict(p[k], &mut c[k]);
         }
     };
     if pairs.len() <= FILTER_CHUNK {
-        chunk(pairs, cache, flags);
+        chunk(pairs, cache, flags, dist);
     } else {
         pairs
             .par_chunks(FILTER_CHUNK)
+            .zip(cache.par_chunks_mut(FILTER_CHUNK))
             .zip(
-                cache
+                flags
                     .par_chunks_mut(FILTER_CHUNK)
-                    .zip(flags.par_chunks_mut(FILTER_CHUNK)),
+                    .zip(dist.par_chunks_mut(FILTER_CHUNK)),
             )
-            .for_each(|(p, (c, f))| chunk(p, c, f));
+            .for_each(|((p, c), (f, d))| chunk(p, c, f, d));
     }
 }
 
-/// The kept pairs in list order, with their continuous-check marks and
-/// first-look stamps (1: `prune` saw them apart, 0: the sweeps must look);
-/// returns how many passed the box test.
+/// The kept pairs in list order, with their continuous-check marks,
+/// first-look stamps (1: `prune` saw them apart, 0: the sweeps must look)
+/// and distances; returns how many passed the box test.
 fn compact(
-    list: &[[u32; 2]],
-    flags: &[u8],
+    (list, flags, dist): (&[[u32; 2]], &[u8], &[Dist]),
     kept: &mut Vec<[u32; 2]>,
     ccd: &mut Vec<bool>,
     seen: &mut Vec<u32>,
+    kept_dist: &mut Vec<Dist>,
 ) -> usize {
     kept.clear();
     ccd.clear();
     seen.clear();
+    kept_dist.clear();
     let mut broad = 0;
-    for (pair, &f) in list.iter().zip(flags) {
+    for ((pair, &f), d) in list.iter().zip(flags).zip(dist) {
         broad += usize::from(f & BROAD != 0);
         if f & KEEP != 0 {
             kept.push(*pair);
             ccd.push(f & CCD != 0);
             seen.push(u32::from(f & CLEAN != 0));
+            kept_dist.push(*d);
         }
     }
     broad

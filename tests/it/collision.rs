@@ -1074,10 +1074,10 @@ fn self_collision_gives_the_same_bits_on_one_and_two_threads() {
     let (x2, w2, c2, _) = run(2);
     println!("fold 0.5 s: {c1} self-contacts, up to {widest} pairs through the box test in one list");
     assert!(c1 > 0, "no self-contact: the comparison tests nothing");
-    // More pairs than one chunk of the filter (2048) pass the box test, so
+    // More pairs than one chunk of the filter (512) pass the box test, so
     // the list was split over the threads.
     assert!(
-        widest > 2048,
+        widest > 512,
         "only {widest} pairs: the filter never ran in parallel"
     );
     assert_eq!(c1, c2);
