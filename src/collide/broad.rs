@@ -27,7 +27,7 @@ const SWEEP_FACTOR: f64 = 1.0;
 /// inside its boxes for about that many steps, where a box centred on the
 /// present position is left after margin / displacement steps. Only the
 /// rebuild frequency depends on it, never which pairs are found.
-const LOOKAHEAD_STEPS: f64 = 6.0;
+const LOOKAHEAD_STEPS: f64 = 12.0;
 
 /// Per vertex, the box swept from `xp` (start of the step) to `x` (end):
 /// what the kept list, the per-step filter and the re-query test against.

@@ -88,6 +88,36 @@ impl PairCache {
         let m = norm2(sub(rel[1], self.rel[1])).max(norm2(sub(rel[2], self.rel[2])));
         self.d - norm(sub(rel[0], self.rel[0])) - m.sqrt()
     }
+
+    /// Whether `lower_vt(rel) >= t` is certain, told without a square root
+    /// (the filter's hot path waited on them): max |Δ|² ≤ g², g = d − t less
+    /// a relative margin far above the round-off of both forms, so this
+    /// never says yes where `lower_vt` would say no.
+    #[inline]
+    fn clears_vt(&self, rel: &[[f64; 3]; 3], t: f64) -> bool {
+        let m = (0..3)
+            .map(|j| norm2(sub(rel[j], self.rel[j])))
+            .fold(0.0, f64::max);
+        let g = self.gap_to(t);
+        g > 0.0 && m <= g * g
+    }
+
+    /// Whether `lower_ee(rel) >= t` is certain, without a square root:
+    /// (|a| + |b|)² ≤ 2 (|a|² + |b|²) ≤ g².
+    #[inline]
+    fn clears_ee(&self, rel: &[[f64; 3]; 3], t: f64) -> bool {
+        let a = norm2(sub(rel[0], self.rel[0]));
+        let b = norm2(sub(rel[1], self.rel[1])).max(norm2(sub(rel[2], self.rel[2])));
+        let g = self.gap_to(t);
+        g > 0.0 && 2.0 * (a + b) <= g * g
+    }
+
+    /// d − t less 10⁻¹² of their size (thousands of ulps): NaN or ≤ 0 when
+    /// nothing can be told.
+    #[inline]
+    fn gap_to(&self, t: f64) -> f64 {
+        (self.d - t) - 1e-12 * (self.d.abs() + t.abs())
+    }
 }
 
 #[inline]
@@ -706,19 +736,29 @@ impl Filter<'_> {
         let shape = vt_shape(self.x, idx);
         // NaN bounds (non-finite states) take the exact path. `known` is a
         // lower bound of the distance at the end (or the distance).
-        let lower = cache.lower_vt(&shape);
-        let (d_end, known) = if lower >= 2.0 * h + slack {
-            (f64::INFINITY, lower)
+        // The square-root-free test first: when it clears, `known` is only
+        // the threshold, and the exact bound is computed if that is not
+        // enough below.
+        let far_end = 2.0 * h + slack;
+        let fast = cache.clears_vt(&shape, far_end);
+        let (d_end, known) = if fast {
+            (f64::INFINITY, far_end)
         } else {
-            let d = exact(self.x);
-            *cache = PairCache { d, rel: shape };
-            (d, d)
+            let lower = cache.lower_vt(&shape);
+            if lower >= far_end {
+                (f64::INFINITY, lower)
+            } else {
+                let d = exact(self.x);
+                *cache = PairCache { d, rel: shape };
+                (d, d)
+            }
         };
         let (ccd, d_start) = if self.have_prev {
             let delta = idx.iter().map(|&i| self.disp[i]).fold(0.0, f64::max);
             let reach = 2.0 * delta + CCD_MARGIN * h;
             // The distance at the start is at least the end's less 2δ.
             let far = known - 2.0 * delta > reach + slack
+                || (fast && cache.lower_vt(&shape) - 2.0 * delta > reach + slack)
                 || cache.lower_vt(&vt_shape(self.xp, idx)) > reach + slack;
             let d0 = if far { f64::NEG_INFINITY } else { exact(self.xp) };
             (!far && d0 <= reach, d0)
@@ -740,20 +780,27 @@ impl Filter<'_> {
         let h = self.h;
         let slack = CACHE_SLACK * h;
         let shape = ee_shape(self.x, idx);
-        let lower = cache.lower_ee(&shape);
-        let (d_end, known, clean) = if lower >= 2.0 * h + slack {
-            (f64::INFINITY, lower, true)
+        let far_end = 2.0 * h + slack;
+        let fast = cache.clears_ee(&shape, far_end);
+        let (d_end, known, clean) = if fast {
+            (f64::INFINITY, far_end, true)
         } else {
-            // One closest-point query gives the distance and the contact.
-            let gap = segment_gap(self.x, idx);
-            let d = gap.d;
-            *cache = PairCache { d, rel: shape };
-            (d, d, gap.contact(inner_thickness(h), h).is_none())
+            let lower = cache.lower_ee(&shape);
+            if lower >= far_end {
+                (f64::INFINITY, lower, true)
+            } else {
+                // One closest-point query gives the distance and the contact.
+                let gap = segment_gap(self.x, idx);
+                let d = gap.d;
+                *cache = PairCache { d, rel: shape };
+                (d, d, gap.contact(inner_thickness(h), h).is_none())
+            }
         };
         let (ccd, d_start) = if self.have_prev {
             let delta = idx.iter().map(|&i| self.disp[i]).fold(0.0, f64::max);
             let reach = 2.0 * delta + CCD_MARGIN * h;
             let far = known - 2.0 * delta > reach + slack
+                || (fast && cache.lower_ee(&shape) - 2.0 * delta > reach + slack)
                 || cache.lower_ee(&ee_shape(self.xp, idx)) > reach + slack;
             let d0 = if far {
                 f64::NEG_INFINITY
