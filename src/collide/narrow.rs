@@ -408,3 +408,169 @@ pub(crate) fn stays_apart(d: Dist, shift: &[f64], idx: [usize; 4], threshold: f6
 pub(crate) fn cannot_cross(d: Dist, disp: &[f64], shift: &[f64], idx: [usize; 4], threshold: f64) -> bool {
     d[1] - 2.0 * max_of(idx, |i| disp[i] + shift[i]) > threshold
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A small deterministic generator (xorshift64*), uniform in [-1, 1).
+    struct Gen(u64);
+
+    impl Gen {
+        fn next(&mut self) -> f64 {
+            self.0 ^= self.0 >> 12;
+            self.0 ^= self.0 << 25;
+            self.0 ^= self.0 >> 27;
+            let r = self.0.wrapping_mul(0x2545_f491_4f6c_dd1d);
+            (r >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+        }
+        fn point(&mut self, s: f64) -> [f64; 3] {
+            [s * self.next(), s * self.next(), s * self.next()]
+        }
+    }
+
+    fn vt_distance(x: &[f64]) -> f64 {
+        let p = at(x, 0);
+        norm(sub(p, closest_on_triangle(p, at(x, 1), at(x, 2), at(x, 3)).1))
+    }
+
+    fn ee_distance(x: &[f64]) -> f64 {
+        let (p1, p2, q1, q2) = (at(x, 0), at(x, 1), at(x, 2), at(x, 3));
+        let (s, r) = closest_segments(p1, p2, q1, q2);
+        norm(sub(lerp(p1, p2, s), lerp(q1, q2, r)))
+    }
+
+    #[test]
+    fn a_pair_the_bounds_call_apart_is_apart_after_any_moves_within_them() {
+        // Random vertex–triangle and edge–edge pairs (unit-sized, 0.2 h to
+        // 3 h apart), each vertex moved by a random vector no longer than its
+        // `shift`: whenever `stays_apart` says the pair is still `h` apart,
+        // the exact distance says so too; and the bound is not vacuous.
+        let h = 0.1;
+        let mut g = Gen(0x9e37_79b9_7f4a_7c15);
+        let mut said_apart = 0;
+        for case in 0..4000 {
+            let x0: Vec<f64> = (0..4).flat_map(|_| g.point(1.0)).collect();
+            let kind_vt = case % 2 == 0;
+            let dist = |x: &[f64]| if kind_vt { vt_distance(x) } else { ee_distance(x) };
+            // Scale the pair's spread so the distance lands near h.
+            let d0 = dist(&x0);
+            if d0 <= 1e-6 {
+                continue;
+            }
+            let want = h * (0.2 + 2.8 * (0.5 + 0.5 * g.next()));
+            let c = at(&x0, 0);
+            let x0: Vec<f64> = (0..12)
+                .map(|i| c[i % 3] + (x0[i] - c[i % 3]) * want / d0)
+                .collect();
+            let d0 = dist(&x0);
+            let shift: Vec<f64> = (0..4).map(|_| 0.3 * h * (0.5 + 0.5 * g.next())).collect();
+            let mut x1 = x0.clone();
+            for v in 0..4 {
+                let dir = g.point(1.0);
+                let l = norm(dir).max(1e-12);
+                let r = shift[v] * (0.5 + 0.5 * g.next());
+                for k in 0..3 {
+                    x1[3 * v + k] += dir[k] / l * r;
+                }
+            }
+            if stays_apart([d0, f64::NEG_INFINITY], &shift, [0, 1, 2, 3], h) {
+                said_apart += 1;
+                let d1 = dist(&x1);
+                assert!(
+                    d1 >= h,
+                    "case {case}: bound said apart, exact distance {d1} < h = {h}"
+                );
+            }
+        }
+        assert!(said_apart > 500, "the bound decided only {said_apart} cases");
+        // NaN never skips.
+        assert!(!stays_apart([f64::NAN, 0.0], &[0.0; 4], [0, 1, 2, 3], 0.0));
+        assert!(!stays_apart(
+            [1.0, 0.0],
+            &[f64::NAN, 0.0, 0.0, 0.0],
+            [0, 1, 2, 3],
+            0.0
+        ));
+    }
+
+    #[test]
+    fn a_pair_the_bound_says_cannot_cross_has_no_crossing_over_the_step() {
+        // A vertex moving straight through a triangle, and two edges moving
+        // through each other: the continuous check finds the crossing, and
+        // `cannot_cross` (start distance, the vertices' moves) never claims
+        // otherwise; a pair moving parallel to the triangle, far enough, is
+        // decided without the check and indeed has no crossing.
+        let tri = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+        let fixed = |p: [f64; 3]| [p, p];
+        let eps = 1e-6;
+        let mut g = Gen(7);
+        let (mut crossing, mut decided) = (0, 0);
+        for _ in 0..2000 {
+            let start = [
+                0.2 + 0.1 * g.next(),
+                0.2 + 0.1 * g.next(),
+                0.3 * (0.5 + 0.5 * g.next()) + 0.01,
+            ];
+            let drop = 0.6 * (0.5 + 0.5 * g.next());
+            let end = [
+                start[0] + 0.05 * g.next(),
+                start[1] + 0.05 * g.next(),
+                start[2] - drop,
+            ];
+            let hit = ccd_vertex_triangle([start, end], fixed(tri[0]), fixed(tri[1]), fixed(tri[2]), eps);
+            let x0: Vec<f64> = [start, tri[0], tri[1], tri[2]]
+                .iter()
+                .flatten()
+                .copied()
+                .collect();
+            let d_start = vt_distance(&x0);
+            let disp = [norm(sub(end, start)), 0.0, 0.0, 0.0];
+            let skip = cannot_cross([0.0, d_start], &disp, &[0.0; 4], [0, 1, 2, 3], eps);
+            if hit.is_some() {
+                crossing += 1;
+                assert!(
+                    !skip,
+                    "the bound skipped a crossing: start {start:?}, end {end:?}"
+                );
+            } else if skip {
+                decided += 1;
+            }
+        }
+        assert!(
+            crossing > 100 && decided > 100,
+            "{crossing} crossings, {decided} decided by the bound"
+        );
+        // Edge p1p2 above edge q1q2, moving down through it.
+        let (q1, q2) = ([-1.0, 0.0, 0.0], [1.0, 0.0, 0.0]);
+        let (p1, p2) = ([0.0, -1.0, 0.1], [0.0, 1.0, 0.1]);
+        let down = |p: [f64; 3], dz: f64| [p, [p[0], p[1], p[2] - dz]];
+        assert!(ccd_edge_edge(down(p1, 0.2), down(p2, 0.2), fixed(q1), fixed(q2), eps).is_some());
+        let x0: Vec<f64> = [p1, p2, q1, q2].iter().flatten().copied().collect();
+        let d_start = ee_distance(&x0);
+        assert!(!cannot_cross(
+            [0.0, d_start],
+            &[0.2, 0.2, 0.0, 0.0],
+            &[0.0; 4],
+            [0, 1, 2, 3],
+            eps
+        ));
+        // Moving by less than half the gap: no crossing, and the bound says so.
+        assert!(ccd_edge_edge(down(p1, 0.04), down(p2, 0.04), fixed(q1), fixed(q2), eps).is_none());
+        assert!(cannot_cross(
+            [0.0, d_start],
+            &[0.04, 0.04, 0.0, 0.0],
+            &[0.0; 4],
+            [0, 1, 2, 3],
+            eps
+        ));
+        // A correction's shift counts like the step's own displacement.
+        assert!(!cannot_cross(
+            [0.0, d_start],
+            &[0.04, 0.04, 0.0, 0.0],
+            &[0.02, 0.0, 0.0, 0.0],
+            [0, 1, 2, 3],
+            eps
+        ));
+    }
+}

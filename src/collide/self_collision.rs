@@ -95,9 +95,10 @@ impl PairCache {
     /// never says yes where `lower_vt` would say no.
     #[inline]
     fn clears_vt(&self, rel: &[[f64; 3]; 3], t: f64) -> bool {
+        // NaN propagates (where `f64::max` would drop it): not cleared.
         let m = (0..3)
             .map(|j| norm2(sub(rel[j], self.rel[j])))
-            .fold(0.0, f64::max);
+            .fold(0.0, |m, v| if v > m || v.is_nan() { v } else { m });
         let g = self.gap_to(t);
         g > 0.0 && m <= g * g
     }
@@ -917,4 +918,63 @@ fn remap(
     std::mem::swap(cache, scratch);
     keys.clear();
     keys.extend_from_slice(list);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_square_root_free_test_clears_only_what_the_exact_bound_clears() {
+        // Caches at random distances and shapes, queried at shapes moved by
+        // random amounts around the threshold: `clears_*` implies `lower_*`
+        // reaches the threshold, and clears most of what it reaches.
+        let mut state = 0x1234_5678_9abc_def1u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let t = 0.024;
+        let (mut cleared, mut reached) = ([0; 2], [0; 2]);
+        for _ in 0..20_000 {
+            let rel: [[f64; 3]; 3] = std::array::from_fn(|_| std::array::from_fn(|_| next() - 0.5));
+            let cache = PairCache {
+                d: t * (0.5 + 2.0 * next()),
+                rel,
+            };
+            let amp = t * next() * next();
+            let moved: [[f64; 3]; 3] =
+                std::array::from_fn(|j| std::array::from_fn(|c| rel[j][c] + amp * (next() - 0.5)));
+            for (k, (clears, lower)) in [
+                (cache.clears_vt(&moved, t), cache.lower_vt(&moved)),
+                (cache.clears_ee(&moved, t), cache.lower_ee(&moved)),
+            ]
+            .into_iter()
+            .enumerate()
+            {
+                if clears {
+                    assert!(lower >= t, "cleared at a bound {lower} below {t}");
+                    cleared[k] += 1;
+                }
+                reached[k] += usize::from(lower >= t);
+            }
+        }
+        for k in 0..2 {
+            assert!(
+                2 * cleared[k] > reached[k] && reached[k] > 1000,
+                "cleared {cleared:?} of {reached:?}"
+            );
+        }
+        // Unknown caches and NaN shapes clear nothing.
+        assert!(!PairCache::NONE.clears_vt(&[[0.0; 3]; 3], t));
+        assert!(!PairCache::NONE.clears_ee(&[[0.0; 3]; 3], t));
+        let nan = [[f64::NAN; 3]; 3];
+        let c = PairCache {
+            d: 1.0,
+            rel: [[0.0; 3]; 3],
+        };
+        assert!(!c.clears_vt(&nan, t) && !c.clears_ee(&nan, t));
+    }
 }
