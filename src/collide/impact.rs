@@ -12,7 +12,11 @@
 //!    (`resolve_pair`). The set is gathered again whenever a vertex has moved
 //!    more than `s` since it was gathered, and the list itself is rebuilt when
 //!    a vertex left its reference box (`Candidates::ensure`), so no pair the
-//!    corrections bring in is missed (see `gather`).
+//!    corrections bring in is missed (see `gather`). When no correction of
+//!    the sweeps moved a vertex by `Sweeps::safe_shift` (a tenth of h), only
+//!    the pairs the filter marked for the continuous check can cross, and
+//!    the first pass is decided on those alone (`nothing_crosses`), with
+//!    the same answer and without gathering the list.
 //! 2. **Impact zones** (Provot 1997; Bridson, Fedkiw and Anderson 2002;
 //!    Harmon et al. 2008). Pairs still crossing after the re-query passes
 //!    merge their vertices into zones (union–find). Each zone moves rigidly
