@@ -119,6 +119,20 @@ impl Collider {
         self.obstacle_contact.last_face_contacts
     }
 
+    /// Skips obstacle checks that temporal coherence proves cannot touch
+    /// (default on; `contact.rs`). Off, every vertex, edge and face is
+    /// checked exactly every step: for tests and benches comparing the two
+    /// (same contacts; the states agree to round-off).
+    pub fn set_obstacle_coherence(&mut self, on: bool) {
+        self.obstacle_contact.set_coherence(on);
+    }
+
+    /// Exact obstacle distances computed by the last `apply` (vertices, and
+    /// the points of the edge searches).
+    pub fn last_obstacle_distances(&self) -> usize {
+        self.obstacle_contact.last_exact
+    }
+
     /// Whether the cloth is checked against itself.
     pub fn self_collision(&self) -> bool {
         self.self_collider.is_some()

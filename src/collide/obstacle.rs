@@ -39,6 +39,11 @@ pub struct Surface {
     pub restitution: f64,
 }
 
+/// Relative Newton step (of the Lagrange parameter s, scaled by s + 1 > 0)
+/// below which the ellipse closest-point iteration has converged: the next
+/// error is about 3 NEWTON_STEP_TOL² ≈ 3 × 10⁻¹⁶, round-off.
+const NEWTON_STEP_TOL: f64 = 1e-8;
+
 /// Closest point to (y0, y1) ≥ 0 on the ellipse (x0/e0)² + (x1/e1)² = 1 with
 /// e0 ≥ e1 > 0, by a root of Eberly's function of the Lagrange parameter s
 /// ("Distance from a point to an ellipse"): robust for every point, inside
@@ -89,7 +94,17 @@ fn ellipse_closest_quadrant(e0: f64, e1: f64, y0: f64, y1: f64, hint: f64) -> ([
                 if f <= 0.0 || next.is_nan() || next <= s {
                     return ([r0 * y0 / (s + r0), y1 / (s + 1.0)], s);
                 }
+                // Newton's error after a step of length h is about
+                // (F''/2F') h² ≈ 3 h² / (s + 1): once h is below
+                // NEWTON_STEP_TOL (s + 1) the new iterate is the root to
+                // round-off, and evaluating F there once more (the old stop
+                // test, F ≤ 0 or no progress) only confirms it. Profiled: a
+                // warm start then takes two evaluations instead of four.
+                let converged = next - s <= NEWTON_STEP_TOL * (s + 1.0);
                 s = next.min(s1);
+                if converged {
+                    return ([r0 * y0 / (s + r0), y1 / (s + 1.0)], s);
+                }
             }
             s0 = s;
             for _ in 0..200 {

@@ -456,6 +456,59 @@ fn warm_started_table_distances_match_cold_ones_on_a_moving_cloth() {
     assert!(worst_n <= 1e-12, "warm and cold normals differ by {worst_n}");
 }
 
+#[test]
+fn coherence_skips_keep_the_table_cloths_contacts() {
+    // The obstacle passes skip vertices, edges and faces whose distance
+    // bound (an earlier clearance minus the motion since) clears the
+    // thickness. A 16 × 16 table cloth falling onto the table and over its
+    // rim, with the skips and without (every check exact, every step): the
+    // same vertex, edge and face contacts at every step, the states equal
+    // to round-off, and far fewer exact distances. (Skipped distances change
+    // where the ellipse iteration's next warm start comes from, so the runs
+    // differ in the last bits from the first rim contact on; the cloth
+    // amplifies that about tenfold every 0.04 s, so the comparison stops at
+    // 0.25 s, 0.15 s after the rim is reached, near 10⁻¹³ m.)
+    let run = |coherence: bool| {
+        let mut s = table_scene(16, true);
+        s.collider.as_mut().unwrap().set_obstacle_coherence(coherence);
+        let steps = (0.25 / s.world.params().dt).ceil() as usize;
+        let mut counts = Vec::with_capacity(steps);
+        let mut exact = 0;
+        for _ in 0..steps {
+            assert!(s.step_n(1).stable);
+            let c = s.collider.as_ref().unwrap();
+            counts.push((c.last_contacts, c.last_edge_contacts(), c.last_face_contacts()));
+            exact += c.last_obstacle_distances();
+        }
+        (s.world.state.x.clone(), s.world.state.w.clone(), counts, exact)
+    };
+    let (x_on, w_on, counts_on, exact_on) = run(true);
+    let (x_off, w_off, counts_off, exact_off) = run(false);
+    let diff = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max);
+    let (dx, dw) = (diff(&x_on, &x_off), diff(&w_on, &w_off));
+    let (edges, faces): (usize, usize) = counts_off.iter().fold((0, 0), |(e, f), c| (e + c.1, f + c.2));
+    println!(
+        "table cloth 16 × 16, {} steps: exact distances {exact_on} with the skips, {exact_off} without \
+         ({:.2}x fewer); {edges} edge and {faces} face contacts; states differ by {dx:.3e} m, {dw:.3e} m/s",
+        counts_off.len(),
+        exact_off as f64 / exact_on as f64
+    );
+    assert!(
+        edges > 0 && faces > 0,
+        "the rim was not touched: {edges} edges, {faces} faces"
+    );
+    let first_diff = counts_on.iter().zip(&counts_off).position(|(a, b)| a != b);
+    assert_eq!(
+        first_diff, None,
+        "contact counts differ from step {first_diff:?} on"
+    );
+    assert!(dx <= 1e-10 && dw <= 1e-7, "states differ: {dx} m, {dw} m/s");
+    assert!(
+        2 * exact_on < exact_off,
+        "the skips saved little: {exact_on} exact distances against {exact_off}"
+    );
+}
+
 // ------------------------------------------------------------------ harmless where nothing straddles
 
 #[test]
