@@ -113,6 +113,19 @@ struct Coherence {
     /// Per vertex and obstacle: within thickness + margin + S of the obstacle
     /// at the epoch's start, so possibly within the margin during the epoch.
     near: Vec<bool>,
+    /// Per vertex: near some obstacle. Only these must stay within the
+    /// slack; the others only within their own bound.
+    near_any: Vec<bool>,
+    /// Per vertex and obstacle: the flat region (`Obstacle::flat_region`)
+    /// the vertex was in at the epoch's start (0: none), and how far it may
+    /// move from there and stay in it. An edge or face whose vertices all
+    /// stay in one region has one normal at all of them, which the passes
+    /// skip (the distance is linear on it): it is no candidate.
+    region: Vec<u8>,
+    region_clear: Vec<f64>,
+    /// A correction moved a vertex out of its region's certificate (a move
+    /// beyond S in one `apply`): the candidates are rebuilt without it.
+    broken: bool,
     /// Per candidate edge and face (`cand_edges`, `cand_faces`): lower bound
     /// of its distance minus the largest displacement of its vertices then.
     edge: Vec<f64>,
@@ -120,9 +133,17 @@ struct Coherence {
 }
 
 impl Coherence {
-    /// Recomputes vertex `i`'s displacement after it moved.
-    fn moved(&mut self, x: &[f64], i: usize) {
-        self.disp[i] = norm(sub(at(x, i), at(&self.x_ref, i)));
+    /// Recomputes vertex `i`'s displacement after it moved; a vertex that
+    /// left its flat region's certificate loses it.
+    fn moved(&mut self, x: &[f64], i: usize, n_obs: usize) {
+        let d = norm(sub(at(x, i), at(&self.x_ref, i)));
+        self.disp[i] = d;
+        for k in i * n_obs..(i + 1) * n_obs {
+            if self.region[k] != 0 && d + GUARD >= self.region_clear[k] {
+                self.region[k] = 0;
+                self.broken = true;
+            }
+        }
     }
 
     /// Largest displacement over `idx`.
@@ -174,6 +195,8 @@ pub(crate) struct ObstacleContact {
     deepest: f64,
     /// Temporal coherence (module doc).
     coherence: Coherence,
+    /// Obstacles in the spec.
+    n_obs: usize,
     /// Exact distances computed by the last `apply` (vertex pass, lazy
     /// cache entries, edge searches): what coherence saves.
     pub(crate) last_exact: usize,
@@ -210,6 +233,7 @@ impl ObstacleContact {
                 ..Default::default()
             },
             last_exact: 0,
+            n_obs: spec.obstacles.len(),
         }
     }
 
@@ -240,15 +264,25 @@ impl ObstacleContact {
     fn epoch(&mut self, spec: &CollisionSpec, world: &World) -> (f64, bool) {
         let x = &world.state.x;
         let n = world.n_verts();
+        let n_obs = spec.obstacles.len();
         let co = &mut self.coherence;
         if co.valid && co.x_ref.len() == x.len() {
-            let mut most = 0.0f64;
+            // The epoch holds while every vertex near an obstacle stays
+            // within the slack (the margin and the regions assume it) and
+            // every other one stays beyond the margin by its own bound.
+            let mut holds = true;
             for i in 0..n {
                 let d = norm(sub(at(x, i), at(&co.x_ref, i)));
                 co.disp[i] = d;
-                most = most.max(d);
+                if co.near_any[i] {
+                    holds &= d <= co.slack;
+                } else {
+                    for (k, s) in spec.surfaces.iter().enumerate() {
+                        holds &= co.vertex[i * n_obs + k] - d >= s.thickness + co.margin + GUARD;
+                    }
+                }
             }
-            if most <= co.slack {
+            if holds {
                 return (co.margin, false);
             }
         }
@@ -267,6 +301,13 @@ impl ObstacleContact {
         co.vertex.resize(cells, f64::NEG_INFINITY);
         co.near.clear();
         co.near.resize(cells, true);
+        co.region.clear();
+        co.region.resize(cells, 0);
+        co.region_clear.clear();
+        co.region_clear.resize(cells, 0.0);
+        co.near_any.clear();
+        co.near_any.resize(n, false);
+        co.broken = false;
         co.starting = true;
         (co.margin, true)
     }
@@ -304,13 +345,17 @@ impl ObstacleContact {
         self.is_recent.resize(world.n_verts(), false);
         self.clear_recent();
         if new_epoch {
+            self.coherence.broken = false;
             self.candidates(spec, world);
         }
         for sweep in 0..SWEEPS {
             self.last_sweeps += 1;
             self.deepest = 0.0;
+            self.mend(spec, world);
             let e = self.edges(spec, world, sweep == 0);
+            self.mend(spec, world);
             let f = self.faces(spec, world, sweep == 0);
+            self.mend(spec, world);
             self.last_edge_contacts += e;
             self.last_face_contacts += f;
             if e + f == 0 {
@@ -321,7 +366,22 @@ impl ObstacleContact {
                 break;
             }
         }
+        if self.coherence.broken {
+            // Broken in the last revisit: the next `apply` starts afresh.
+            self.coherence.broken = false;
+            self.coherence.valid = false;
+        }
         contacts
+    }
+
+    /// After a correction broke a flat-region certificate (`broken`): the
+    /// candidates again, with the vertex's pairs, and a new epoch next time.
+    fn mend(&mut self, spec: &CollisionSpec, world: &World) {
+        if self.coherence.broken {
+            self.coherence.broken = false;
+            self.coherence.valid = false;
+            self.candidates(spec, world);
+        }
     }
 
     /// The vertex pass again for the vertices the last sweep moved (the
@@ -375,6 +435,13 @@ impl ObstacleContact {
                 !self.cache[v * n_obs + k][0].is_nan()
             }
         };
+        // All vertices certainly in one flat region for the epoch (their
+        // certificate covers twice the slack, so a correction would have to
+        // move one by S in one `apply` to break it; `broken` then).
+        let flat = |vs: &[usize], k: usize| {
+            let r = if co.on { co.region[vs[0] * n_obs + k] } else { 0 };
+            r != 0 && vs.iter().all(|&v| co.region[v * n_obs + k] == r)
+        };
         self.cand_edges.clear();
         self.cand_faces.clear();
         for (k, o) in spec.obstacles.iter().enumerate() {
@@ -383,13 +450,13 @@ impl ObstacleContact {
             }
             for (ei, &[a, b]) in self.edges.iter().enumerate() {
                 let (a, b) = (a as usize, b as usize);
-                if !(fixed[a] && fixed[b]) && cached(a, k) && cached(b, k) {
+                if !(fixed[a] && fixed[b]) && cached(a, k) && cached(b, k) && !flat(&[a, b], k) {
                     self.cand_edges.push([ei as u32, k as u32]);
                 }
             }
             for (ti, t) in world.topo.mesh.triangles.iter().enumerate() {
                 let t = t.map(|v| v as usize);
-                if !t.iter().all(|&v| fixed[v]) && t.iter().all(|&v| cached(v, k)) {
+                if !t.iter().all(|&v| fixed[v]) && t.iter().all(|&v| cached(v, k)) && !flat(&t, k) {
                     self.cand_faces.push([ti as u32, k as u32]);
                 }
             }
@@ -406,7 +473,7 @@ impl ObstacleContact {
         self.deepest = self.deepest.max(depth);
         for &i in idx {
             if self.coherence.on {
-                self.coherence.moved(x, i);
+                self.coherence.moved(x, i, self.n_obs);
             }
             if !self.is_touched[i] {
                 self.is_touched[i] = true;
@@ -478,16 +545,20 @@ impl ObstacleContact {
                 }
             }
             let p = at(&world.state.x, i);
-            if o.far(p, th + reach) {
-                if fill {
+            if co_on {
+                let lower = o.lower_bound(p);
+                if lower >= th + reach {
                     self.cache[ik] = [f64::NAN; 4];
-                }
-                if co_on {
                     let co = &mut self.coherence;
-                    co.vertex[ik] = th + reach - co.disp[i];
+                    co.vertex[ik] = lower - co.disp[i];
                     if co.starting {
                         co.near[ik] = false;
                     }
+                    continue;
+                }
+            } else if o.far(p, th + reach) {
+                if fill {
+                    self.cache[ik] = [f64::NAN; 4];
                 }
                 continue;
             }
@@ -496,8 +567,21 @@ impl ObstacleContact {
             if co_on {
                 let co = &mut self.coherence;
                 co.vertex[ik] = d - co.disp[i];
-                if co.starting && d >= th + reach {
-                    co.near[ik] = false;
+                if co.starting {
+                    if d >= th + reach {
+                        co.near[ik] = false;
+                    } else {
+                        co.near_any[i] = true;
+                        // Only a certificate covering twice the slack is
+                        // kept (so only a correction moving the vertex by S
+                        // in one `apply` breaks it).
+                        if let Some((r, clear)) = o.flat_region(p)
+                            && clear >= 2.0 * co.slack
+                        {
+                            co.region[ik] = r;
+                            co.region_clear[ik] = clear;
+                        }
+                    }
                 }
             }
             if fill {
@@ -514,7 +598,7 @@ impl ObstacleContact {
                 world.state.x[3 * i + c] += (th - d) * nrm[c];
             }
             if co_on {
-                self.coherence.moved(&world.state.x, i);
+                self.coherence.moved(&world.state.x, i, n_obs);
             }
             respond_vertex(world, i, nrm, s);
         }

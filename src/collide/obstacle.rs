@@ -299,6 +299,85 @@ impl Obstacle {
 }
 
 impl Obstacle {
+    /// A cheap lower bound of the distance from `p` to the obstacle (exact
+    /// for planes and spheres; may be far below it, or negative, elsewhere).
+    /// Like the distance it is 1-Lipschitz in `p` only where exact; callers
+    /// use it as a bound at `p`.
+    pub(crate) fn lower_bound(&self, p: [f64; 3]) -> f64 {
+        match *self {
+            Obstacle::Plane { point, normal } => dot(sub(p, point), normal),
+            Obstacle::Sphere { center, radius } => norm(sub(p, center)) - radius,
+            Obstacle::Box {
+                center, half_extents, ..
+            } => norm(sub(p, center)) - norm(half_extents),
+            Obstacle::EllipticTable {
+                center,
+                semi_axes,
+                height,
+                ..
+            } => {
+                // The table lies in the slab below its top and in the
+                // ellipse's cylinder, outside of which the distance is at
+                // least (ρ − 1) b_min (as in `far`).
+                let (dx, dy) = (p[0] - center[0], p[1] - center[1]);
+                let rho = len2(dx / semi_axes[0], dy / semi_axes[1]);
+                let above = p[2] - center[2];
+                let below = center[2] - height - p[2];
+                let out = (rho - 1.0) * semi_axes[0].min(semi_axes[1]);
+                above.max(below).max(out)
+            }
+        }
+    }
+
+    /// Where the distance's gradient is one constant normal around `p`: a
+    /// region id (the same id, the same normal, bit for bit, from
+    /// `distance`) and a lower bound of how far `p` can move before it may
+    /// leave that region. `None` where there is no such region (curved
+    /// parts) or for a plane (one region everywhere; it needs none). The
+    /// table's top and bottom faces (the fast path of `distance`) and the
+    /// box's faces (outside, over the face) have one.
+    pub(crate) fn flat_region(&self, p: [f64; 3]) -> Option<(u8, f64)> {
+        match *self {
+            Obstacle::Plane { .. } | Obstacle::Sphere { .. } => None,
+            Obstacle::Box {
+                center,
+                half_extents,
+                axes,
+            } => {
+                let r = sub(p, center);
+                let loc = [dot(r, axes[0]), dot(r, axes[1]), dot(r, axes[2])];
+                let q = [0, 1, 2].map(|k| loc[k].abs() - half_extents[k]);
+                // Outside exactly one face's slab: the normal is that face's
+                // while q_k stays positive and the others negative (each
+                // moves by at most the displacement).
+                let k = (0..3).find(|&k| q[k] > 0.0)?;
+                let clear = (0..3)
+                    .map(|j| if j == k { q[j] } else { -q[j] })
+                    .fold(f64::INFINITY, f64::min);
+                (clear > 0.0).then_some((1 + 2 * k as u8 + u8::from(loc[k] >= 0.0), clear))
+            }
+            Obstacle::EllipticTable {
+                center,
+                semi_axes: [a, b],
+                height,
+                rim_radius: rim,
+            } => {
+                // `distance`'s fast path: ρ < 1, wx_max ≤ 0 and wx_max ≤ wy,
+                // where wx_max = rim − (1 − ρ) b_min is 1-Lipschitz (ρ's
+                // gradient is at most 1/b_min) and so are wy and dz. A move
+                // by δ keeps them while δ < −wx_max, 2δ < wy − wx_max and
+                // δ < |dz| (the side); then ρ < 1 follows from wx_max < 0.
+                let (dx, dy) = (p[0] - center[0], p[1] - center[1]);
+                let dz = p[2] - (center[2] - 0.5 * height);
+                let wy = dz.abs() - 0.5 * height + rim;
+                let rho = ((dx / a).powi(2) + (dy / b).powi(2)).sqrt();
+                let wx_max = -(1.0 - rho) * a.min(b) + rim;
+                let clear = (-wx_max).min(0.5 * (wy - wx_max)).min(dz.abs());
+                (rho < 1.0 && clear > 0.0).then_some((if dz >= 0.0 { 1 } else { 2 }, clear))
+            }
+        }
+    }
+
     /// Support point of the solid in unit direction `n`: a point of the
     /// obstacle farthest along `n` (argmax of n · x over the solid), or
     /// `None` for a plane (unbounded). A cloth face with outward normal `n`
