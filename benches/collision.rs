@@ -188,7 +188,12 @@ fn bench_scenes(c: &mut Criterion) {
 /// turned 45° (400 steps): one `Collider::apply` on the state right after an
 /// integration step (each iteration on a fresh copy of it), with
 /// `edge_contact` off (`vertex_only`) and on (`edge_face`); and one whole
-/// `Session::step_n(1)` (step + contact) either way.
+/// `Session::step_n(1)` (step + contact) either way. The `apply` rows run
+/// with the temporal-coherence skips off: applied again and again to one
+/// state, the skips would see no motion and skip nearly everything, which
+/// no running scene does. The `step` rows run the scene on, so they show
+/// what the skips save; `step/NAME/edge_face_exact` is the same run with
+/// them off (every vertex, edge and face checked exactly every step).
 fn obstacle_contact(c: &mut Criterion) {
     let ridge = r#"{"name": "ridge", "mesh": {"kind": "grid", "size": [1, 1], "cells": [32, 32]},
         "material": {"model": "fabric", "k": 100, "m": 0.001, "kappa": 0.2},
@@ -218,6 +223,7 @@ fn obstacle_contact(c: &mut Criterion) {
             let mut spec = spec.clone();
             spec.edge_contact = on;
             let mut collider = drape::collide::Collider::new(&spec, &pre);
+            collider.set_obstacle_coherence(false);
             g.bench_function(BenchmarkId::new(format!("apply/{name}"), label), |b| {
                 b.iter_batched_ref(
                     || pre.clone(),
@@ -238,6 +244,17 @@ fn obstacle_contact(c: &mut Criterion) {
             g.bench_function(BenchmarkId::new(format!("step/{name}"), label), |b| {
                 b.iter(|| run.step_n(1))
             });
+            if on {
+                let mut exact =
+                    Session::new(scene::parse_str(text, name, Path::new(".")).expect("bench scene"));
+                let mut collider = drape::collide::Collider::new(&spec, &exact.world);
+                collider.set_obstacle_coherence(false);
+                exact.collider = Some(collider);
+                exact.step_n(steps);
+                g.bench_function(BenchmarkId::new(format!("step/{name}"), "edge_face_exact"), |b| {
+                    b.iter(|| exact.step_n(1))
+                });
+            }
         }
     }
     g.finish();

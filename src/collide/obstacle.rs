@@ -299,17 +299,17 @@ impl Obstacle {
 }
 
 impl Obstacle {
-    /// A cheap lower bound of the distance from `p` to the obstacle (exact
-    /// for planes and spheres; may be far below it, or negative, elsewhere).
-    /// Like the distance it is 1-Lipschitz in `p` only where exact; callers
-    /// use it as a bound at `p`.
+    /// A cheap lower bound of the signed distance from `p` to the obstacle:
+    /// exact for planes and spheres; for boxes and tables positive outside
+    /// their bounding sphere or slab and cylinder (possibly far below the
+    /// distance), −∞ elsewhere.
     pub(crate) fn lower_bound(&self, p: [f64; 3]) -> f64 {
         match *self {
             Obstacle::Plane { point, normal } => dot(sub(p, point), normal),
             Obstacle::Sphere { center, radius } => norm(sub(p, center)) - radius,
             Obstacle::Box {
                 center, half_extents, ..
-            } => norm(sub(p, center)) - norm(half_extents),
+            } => positive_or_none(norm(sub(p, center)) - norm(half_extents)),
             Obstacle::EllipticTable {
                 center,
                 semi_axes,
@@ -324,7 +324,7 @@ impl Obstacle {
                 let above = p[2] - center[2];
                 let below = center[2] - height - p[2];
                 let out = (rho - 1.0) * semi_axes[0].min(semi_axes[1]);
-                above.max(below).max(out)
+                positive_or_none(above.max(below).max(out))
             }
         }
     }
@@ -431,6 +431,11 @@ impl Obstacle {
             }
         }
     }
+}
+
+/// `v` when positive, else −∞ (a bound that only holds outside).
+fn positive_or_none(v: f64) -> f64 {
+    if v > 0.0 { v } else { f64::NEG_INFINITY }
 }
 
 /// Length of (x, y). The table's lengths are metres, far from overflow, and
@@ -607,5 +612,98 @@ impl Obstacle {
                 (pos, tri)
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A small deterministic generator (xorshift), uniform in [−1, 1).
+    struct Rng(u64);
+    impl Rng {
+        fn signed(&mut self) -> f64 {
+            self.0 ^= self.0 << 13;
+            self.0 ^= self.0 >> 7;
+            self.0 ^= self.0 << 17;
+            (self.0 >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+        }
+    }
+
+    fn shapes() -> [Obstacle; 4] {
+        let (s, c) = 0.7f64.sin_cos();
+        [
+            Obstacle::EllipticTable {
+                center: [0.0, 0.0, -0.02],
+                semi_axes: [0.6, 0.4],
+                height: 0.05,
+                rim_radius: 0.01,
+            },
+            Obstacle::Box {
+                center: [0.1, -0.1, 0.2],
+                half_extents: [0.3, 0.2, 0.1],
+                axes: [[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]],
+            },
+            Obstacle::Sphere {
+                center: [0.0, 0.1, 0.0],
+                radius: 0.3,
+            },
+            Obstacle::Plane {
+                point: [0.0, 0.0, -0.5],
+                normal: [0.0, 0.0, 1.0],
+            },
+        ]
+    }
+
+    /// The bounds the obstacle contact's temporal coherence rests on: the
+    /// cheap lower bound never exceeds the distance, and a point inside a
+    /// flat-region certificate, moved by less than its clearance, keeps the
+    /// region and gets the same normal, bit for bit.
+    #[test]
+    fn lower_bounds_and_flat_region_certificates_hold() {
+        let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
+        let mut certified = [0usize; 4];
+        for (si, o) in shapes().iter().enumerate() {
+            for _ in 0..20_000 {
+                let p = [0.9 * rng.signed(), 0.9 * rng.signed(), 0.3 * rng.signed()];
+                let (d, n) = o.distance(p);
+                let lower = o.lower_bound(p);
+                assert!(
+                    lower <= d + 1e-15,
+                    "{o:?} at {p:?}: bound {lower} above distance {d}"
+                );
+                let Some((region, clear)) = o.flat_region(p) else {
+                    continue;
+                };
+                certified[si] += 1;
+                // Moved by up to 0.999 of the clearance in a random direction.
+                let dir = [rng.signed(), rng.signed(), rng.signed()];
+                let len = norm(dir);
+                if len == 0.0 {
+                    continue;
+                }
+                let step = 0.999 * clear * (0.5 + 0.5 * rng.signed().abs());
+                let q = add(p, scale(dir, step / len));
+                let (_, m) = o.distance(q);
+                assert!(
+                    m[0] == n[0] && m[1] == n[1] && m[2] == n[2],
+                    "{o:?}: normal changed inside the certificate, {n:?} at {p:?} and {m:?} at {q:?}"
+                );
+                let moved = o.flat_region(q).map(|r| r.0);
+                assert!(
+                    moved.is_none() || moved == Some(region),
+                    "{o:?}: region changed from {region} to {moved:?}"
+                );
+            }
+        }
+        assert!(
+            certified[0] > 1000 && certified[1] > 1000,
+            "few certified points: {certified:?}"
+        );
+        assert_eq!(
+            certified[2] + certified[3],
+            0,
+            "curved or unbounded shapes certified"
+        );
     }
 }

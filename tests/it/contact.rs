@@ -456,57 +456,88 @@ fn warm_started_table_distances_match_cold_ones_on_a_moving_cloth() {
     assert!(worst_n <= 1e-12, "warm and cold normals differ by {worst_n}");
 }
 
+/// Steps `s` `steps` times with the obstacle coherence skips on or off:
+/// final positions and velocities, (vertex, edge, face) contacts per step,
+/// exact distances computed.
+fn coherence_run(
+    mut s: Session,
+    coherence: bool,
+    steps: usize,
+) -> (Vec<f64>, Vec<f64>, Vec<[usize; 3]>, usize) {
+    s.collider.as_mut().unwrap().set_obstacle_coherence(coherence);
+    let mut counts = Vec::with_capacity(steps);
+    let mut exact = 0;
+    for _ in 0..steps {
+        assert!(s.step_n(1).stable);
+        let c = s.collider.as_ref().unwrap();
+        counts.push([c.last_contacts, c.last_edge_contacts(), c.last_face_contacts()]);
+        exact += c.last_obstacle_distances();
+    }
+    (s.world.state.x.clone(), s.world.state.w.clone(), counts, exact)
+}
+
 #[test]
-fn coherence_skips_keep_the_table_cloths_contacts() {
+fn coherence_skips_keep_the_contacts_of_the_table_cloth_and_the_ridge() {
     // The obstacle passes skip vertices, edges and faces whose distance
     // bound (an earlier clearance minus the motion since) clears the
-    // thickness. A 16 × 16 table cloth falling onto the table and over its
-    // rim, with the skips and without (every check exact, every step): the
-    // same vertex, edge and face contacts at every step, the states equal
-    // to round-off, and far fewer exact distances. (Skipped distances change
-    // where the ellipse iteration's next warm start comes from, so the runs
-    // differ in the last bits from the first rim contact on; the cloth
-    // amplifies that about tenfold every 0.04 s, so the comparison stops at
-    // 0.25 s, 0.15 s after the rim is reached, near 10⁻¹³ m.)
-    let run = |coherence: bool| {
-        let mut s = table_scene(16, true);
-        s.collider.as_mut().unwrap().set_obstacle_coherence(coherence);
-        let steps = (0.25 / s.world.params().dt).ceil() as usize;
-        let mut counts = Vec::with_capacity(steps);
-        let mut exact = 0;
-        for _ in 0..steps {
-            assert!(s.step_n(1).stable);
-            let c = s.collider.as_ref().unwrap();
-            counts.push((c.last_contacts, c.last_edge_contacts(), c.last_face_contacts()));
-            exact += c.last_obstacle_distances();
-        }
-        (s.world.state.x.clone(), s.world.state.w.clone(), counts, exact)
-    };
-    let (x_on, w_on, counts_on, exact_on) = run(true);
-    let (x_off, w_off, counts_off, exact_off) = run(false);
-    let diff = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max);
-    let (dx, dw) = (diff(&x_on, &x_off), diff(&w_on, &w_off));
-    let (edges, faces): (usize, usize) = counts_off.iter().fold((0, 0), |(e, f), c| (e + c.1, f + c.2));
-    println!(
-        "table cloth 16 × 16, {} steps: exact distances {exact_on} with the skips, {exact_off} without \
-         ({:.2}x fewer); {edges} edge and {faces} face contacts; states differ by {dx:.3e} m, {dw:.3e} m/s",
-        counts_off.len(),
-        exact_off as f64 / exact_on as f64
-    );
-    assert!(
-        edges > 0 && faces > 0,
-        "the rim was not touched: {edges} edges, {faces} faces"
-    );
-    let first_diff = counts_on.iter().zip(&counts_off).position(|(a, b)| a != b);
-    assert_eq!(
-        first_diff, None,
-        "contact counts differ from step {first_diff:?} on"
-    );
-    assert!(dx <= 1e-10 && dw <= 1e-7, "states differ: {dx} m, {dw} m/s");
-    assert!(
-        2 * exact_on < exact_off,
-        "the skips saved little: {exact_on} exact distances against {exact_off}"
-    );
+    // thickness, and drop edges and faces lying in one flat region (the
+    // table's top, a box face) from the candidates. A 16 × 16 table cloth
+    // falling onto the table and over its rim, and the sheet dropped onto
+    // the ridge, each with the skips and without (every check exact, every
+    // step): the same vertex, edge and face contacts at every step, the
+    // states equal to round-off, and far fewer exact distances. (On the
+    // table, skipped distances change where the ellipse iteration's next
+    // warm start comes from, so the runs differ in the last bits from the
+    // first rim contact on; the cloth amplifies that about tenfold every
+    // 0.04 s, so the comparison stops at 0.25 s, 0.15 s after the rim is
+    // reached, near 10⁻¹³ m. The edge search also starts from its last
+    // result, and stops within 10⁻⁶ m of the edge's least distance: an edge
+    // skipped for a while starts from an older one and may stop elsewhere
+    // within that tolerance. On the ridge the runs are the same bit for bit
+    // through the first 120 steps of contact, then part that way: on a
+    // ridge the cloth's balance amplifies it a thousandfold in ten steps.)
+    let table_steps = (0.25 / table_scene(16, true).world.params().dt).ceil() as usize;
+    for (name, make, steps, tol, saving) in [
+        (
+            "table cloth 16 × 16",
+            (|| table_scene(16, true)) as fn() -> Session,
+            table_steps,
+            1e-10,
+            2.0,
+        ),
+        ("ridge", || ridge_scene(true), 200, 0.0, 1.5),
+    ] {
+        let (x_on, w_on, counts_on, exact_on) = coherence_run(make(), true, steps);
+        let (x_off, w_off, counts_off, exact_off) = coherence_run(make(), false, steps);
+        let diff = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max);
+        let (dx, dw) = (diff(&x_on, &x_off), diff(&w_on, &w_off));
+        let [vertices, edges, faces] = counts_off
+            .iter()
+            .fold([0; 3], |t, c| [t[0] + c[0], t[1] + c[1], t[2] + c[2]]);
+        println!(
+            "{name}, {steps} steps: exact distances {exact_on} with the skips, {exact_off} without \
+             ({:.2}x fewer); {vertices} vertex, {edges} edge and {faces} face contacts; states differ by \
+             {dx:.3e} m, {dw:.3e} m/s",
+            exact_off as f64 / exact_on as f64
+        );
+        assert!(
+            edges > 0 && vertices > 0,
+            "{name}: no contact: {edges} edges, {vertices} vertices"
+        );
+        let first_diff = counts_on.iter().zip(&counts_off).position(|(a, b)| a != b);
+        assert_eq!(
+            first_diff, None,
+            "{name}: contact counts differ from step {first_diff:?} on"
+        );
+        assert!(
+            dx <= tol && dw <= 1e3 * tol,
+            "{name}: states differ: {dx} m, {dw} m/s"
+        );
+        assert!(
+            saving * exact_on as f64 <= exact_off as f64,
+            "{name}: the skips saved little: {exact_on} exact distances against {exact_off}"
+        );
+    }
 }
 
 // ------------------------------------------------------------------ harmless where nothing straddles
