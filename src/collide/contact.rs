@@ -27,24 +27,43 @@
 //! A few sweeps of vertices → edges → faces → vertices run until no edge or
 //! face is in contact, so vertices have the last word and the passes do not
 //! undo each other.
+//!
+//! Temporal coherence. The signed distance is 1-Lipschitz: a point that was
+//! c from the obstacle and has since moved by at most δ is still at least
+//! c − δ away, and so is every point of an edge or face whose vertices moved
+//! by at most δ. Every bound the passes find (a vertex's exact distance, an
+//! edge's or face's convexity bound or searched minimum, the support plane)
+//! is kept, per vertex, edge and face and obstacle, referred to the
+//! positions of an *epoch* (`Coherence`): the bound minus the vertex's
+//! displacement D from its epoch position then. Later the bound is that
+//! value minus D now (|x(t') − x(t)| ≤ D(t) + D(t')), and while it stays
+//! above the thickness the pass skips the vertex, edge or face with its
+//! exact distance and ellipse iteration: it cannot be in contact, so the
+//! contact result is the one without the skip. An epoch lasts while no
+//! vertex has moved more than the slack S from its epoch position; within
+//! it the margin (longest edge, which grows by at most 2S) and the candidate
+//! edges and faces are fixed, so neither the edges nor the triangles are
+//! scanned per step. A vertex skipped by the vertex pass whose distance an
+//! edge or face then needs gets it then (the cache entry is `LAZY`), at the
+//! same position. Resting contacts (the top, the rim) have no slack and get
+//! the exact check every step.
+
+mod edge_search;
 
 use super::{CollisionSpec, Obstacle, Surface};
 use crate::sim::World;
 use crate::sim::vec3::{add, at, cross, dot, norm, scale, sub};
+use edge_search::closest_along;
 
 /// Sweeps of the edge and face passes (each followed by the vertex pass).
 const SWEEPS: usize = 4;
 
-/// Iterations of the edge search; it stops earlier once the distance found
-/// is within `SEARCH_TOL` of the edge's minimum.
-const EDGE_SEARCH_ITERS: usize = 40;
-
 /// Accuracy of the edge search, m (10⁻³ of a millimetre thickness).
-const SEARCH_TOL: f64 = 1e-6;
+pub(super) const SEARCH_TOL: f64 = 1e-6;
 
 /// First step of a warm-started edge search away from the last parameter
 /// (a fraction of the edge).
-const WARM_STEP: f64 = 1.0 / 32.0;
+pub(super) const WARM_STEP: f64 = 1.0 / 32.0;
 
 /// Depths below this (m) are round-off of an earlier projection, not contact.
 const SLOP: f64 = 1e-9;
@@ -52,6 +71,85 @@ const SLOP: f64 = 1e-9;
 /// A sweep whose deepest edge or face correction is below this fraction of
 /// the thickness ends the sweeps (the correction is still made).
 const RESWEEP: f64 = 1e-3;
+
+/// Slack S of a coherence epoch as a fraction of the longest edge at its
+/// start: the epoch ends when a vertex has moved farther than S.
+const SLACK: f64 = 0.1;
+
+/// A coherence bound must clear the thickness by this much (m) to skip: far
+/// above the round-off of the bounds and displacements, far below any
+/// correction.
+const GUARD: f64 = 1e-12;
+
+/// Cache distance of a vertex whose distance is not yet computed in this
+/// `apply` (the vertex pass skipped it by its bound; an edge or face that
+/// needs it computes it then).
+const LAZY: f64 = f64::INFINITY;
+
+/// The temporal-coherence state (module doc): epoch positions, displacement
+/// since, and the bounds referred to the epoch.
+#[derive(Debug, Clone, Default)]
+struct Coherence {
+    /// Skips on (the default); off, every pass checks exactly, as without
+    /// coherence (for the test and bench comparing the two).
+    on: bool,
+    /// An epoch is running (false before the first `apply` and after a
+    /// setter changed the mode).
+    valid: bool,
+    /// Positions at the epoch's start.
+    x_ref: Vec<f64>,
+    /// Per vertex: |x − x_ref| now (kept current as corrections move it).
+    disp: Vec<f64>,
+    /// The epoch's slack S and margin (m), fixed for the epoch.
+    slack: f64,
+    margin: f64,
+    /// The epoch started with this `apply` and its first vertex pass is
+    /// running: it decides `near`.
+    starting: bool,
+    /// Per vertex and obstacle: lower bound of the distance minus the
+    /// vertex's displacement when it was found (−∞: none).
+    vertex: Vec<f64>,
+    /// Per vertex and obstacle: within thickness + margin + S of the obstacle
+    /// at the epoch's start, so possibly within the margin during the epoch.
+    near: Vec<bool>,
+    /// Per vertex: near some obstacle. Only these must stay within the
+    /// slack; the others only within their own bound.
+    near_any: Vec<bool>,
+    /// Per vertex and obstacle: the flat region (`Obstacle::flat_region`)
+    /// the vertex was in at the epoch's start (0: none), and how far it may
+    /// move from there and stay in it. An edge or face whose vertices all
+    /// stay in one region has one normal at all of them, which the passes
+    /// skip (the distance is linear on it): it is no candidate.
+    region: Vec<u8>,
+    region_clear: Vec<f64>,
+    /// A correction moved a vertex out of its region's certificate (a move
+    /// beyond S in one `apply`): the candidates are rebuilt without it.
+    broken: bool,
+    /// Per candidate edge and face (`cand_edges`, `cand_faces`): lower bound
+    /// of its distance minus the largest displacement of its vertices then.
+    edge: Vec<f64>,
+    face: Vec<f64>,
+}
+
+impl Coherence {
+    /// Recomputes vertex `i`'s displacement after it moved; a vertex that
+    /// left its flat region's certificate loses it.
+    fn moved(&mut self, x: &[f64], i: usize, n_obs: usize) {
+        let d = norm(sub(at(x, i), at(&self.x_ref, i)));
+        self.disp[i] = d;
+        for k in i * n_obs..(i + 1) * n_obs {
+            if self.region[k] != 0 && d + GUARD >= self.region_clear[k] {
+                self.region[k] = 0;
+                self.broken = true;
+            }
+        }
+    }
+
+    /// Largest displacement over `idx`.
+    fn most(&self, idx: &[usize]) -> f64 {
+        idx.iter().map(|&i| self.disp[i]).fold(0.0, f64::max)
+    }
+}
 
 /// Obstacle contact with its scratch.
 #[derive(Debug, Clone, Default)]
@@ -94,6 +192,13 @@ pub(crate) struct ObstacleContact {
     cand_faces: Vec<[u32; 2]>,
     /// Deepest edge or face correction of this sweep, m.
     deepest: f64,
+    /// Temporal coherence (module doc).
+    coherence: Coherence,
+    /// Obstacles in the spec.
+    n_obs: usize,
+    /// Exact distances computed by the last `apply` (vertex pass, lazy
+    /// cache entries, edge searches): what coherence saves.
+    pub(crate) last_exact: usize,
 }
 
 impl ObstacleContact {
@@ -122,7 +227,88 @@ impl ObstacleContact {
             cand_edges: Vec::new(),
             cand_faces: Vec::new(),
             deepest: 0.0,
+            coherence: Coherence {
+                on: true,
+                ..Default::default()
+            },
+            last_exact: 0,
+            n_obs: spec.obstacles.len(),
         }
+    }
+
+    /// Turns the coherence skips on (the default) or off (every pass exact;
+    /// for tests and benches comparing the two). Starts a new epoch.
+    pub(crate) fn set_coherence(&mut self, on: bool) {
+        self.coherence.on = on;
+        self.coherence.valid = false;
+    }
+
+    /// Longest cloth edge now. The square root of the largest square (the
+    /// same value: the rounded square root is monotone), not one root per
+    /// edge.
+    fn longest_edge(&self, x: &[f64]) -> f64 {
+        self.edges
+            .iter()
+            .map(|&[a, b]| {
+                let e = sub(at(x, a as usize), at(x, b as usize));
+                dot(e, e)
+            })
+            .fold(0.0, f64::max)
+            .sqrt()
+    }
+
+    /// With coherence on: the displacements since the epoch's start, and a
+    /// new epoch when a vertex moved beyond the slack (or none runs). Returns
+    /// the margin and whether a new epoch started.
+    fn epoch(&mut self, spec: &CollisionSpec, world: &World) -> (f64, bool) {
+        let x = &world.state.x;
+        let n = world.n_verts();
+        let n_obs = spec.obstacles.len();
+        let co = &mut self.coherence;
+        if co.valid && co.x_ref.len() == x.len() {
+            // The epoch holds while every vertex near an obstacle stays
+            // within the slack (the margin and the regions assume it) and
+            // every other one stays beyond the margin by its own bound.
+            let mut holds = true;
+            for i in 0..n {
+                let d = norm(sub(at(x, i), at(&co.x_ref, i)));
+                co.disp[i] = d;
+                if co.near_any[i] {
+                    holds &= d <= co.slack;
+                } else {
+                    for (k, s) in spec.surfaces.iter().enumerate() {
+                        holds &= co.vertex[i * n_obs + k] - d >= s.thickness + co.margin + GUARD;
+                    }
+                }
+            }
+            if holds {
+                return (co.margin, false);
+            }
+        }
+        let l_max = self.longest_edge(x);
+        let co = &mut self.coherence;
+        co.valid = true;
+        co.x_ref.clear();
+        co.x_ref.extend_from_slice(x);
+        co.disp.clear();
+        co.disp.resize(n, 0.0);
+        co.slack = SLACK * l_max;
+        // Edges lengthen by at most 2S within the epoch.
+        co.margin = 1.1 * (l_max + 2.0 * co.slack) + max_thickness(spec);
+        let cells = n * spec.obstacles.len();
+        co.vertex.clear();
+        co.vertex.resize(cells, f64::NEG_INFINITY);
+        co.near.clear();
+        co.near.resize(cells, true);
+        co.region.clear();
+        co.region.resize(cells, 0);
+        co.region_clear.clear();
+        co.region_clear.resize(cells, 0.0);
+        co.near_any.clear();
+        co.near_any.resize(n, false);
+        co.broken = false;
+        co.starting = true;
+        (co.margin, true)
     }
 
     /// Vertex contacts, then sweeps of edge and face contacts each followed
@@ -134,24 +320,21 @@ impl ObstacleContact {
         if spec.obstacles.is_empty() {
             return 0;
         }
+        self.last_exact = 0;
         if self.edges.is_empty() {
             return self.vertices(spec, world, 0.0, false);
         }
-        let x = &world.state.x;
-        // The square root of the largest square (the same value: the
-        // rounded square root is monotone), not one root per edge.
-        let l_max = self
-            .edges
-            .iter()
-            .map(|&[a, b]| {
-                let e = sub(at(x, a as usize), at(x, b as usize));
-                dot(e, e)
-            })
-            .fold(0.0, f64::max)
-            .sqrt();
         // Corrections of this pass lengthen edges by at most the thickness.
-        let margin = 1.1 * l_max + spec.surfaces.iter().map(|s| s.thickness).fold(0.0, f64::max);
+        let (margin, new_epoch) = if self.coherence.on {
+            self.epoch(spec, world)
+        } else {
+            (
+                1.1 * self.longest_edge(&world.state.x) + max_thickness(spec),
+                true,
+            )
+        };
         let mut contacts = self.vertices(spec, world, margin, true);
+        self.coherence.starting = false;
         let min_thickness = spec
             .surfaces
             .iter()
@@ -160,12 +343,18 @@ impl ObstacleContact {
         self.is_touched.resize(world.n_verts(), false);
         self.is_recent.resize(world.n_verts(), false);
         self.clear_recent();
-        self.candidates(spec, world);
+        if new_epoch {
+            self.coherence.broken = false;
+            self.candidates(spec, world);
+        }
         for sweep in 0..SWEEPS {
             self.last_sweeps += 1;
             self.deepest = 0.0;
+            self.mend(spec, world);
             let e = self.edges(spec, world, sweep == 0);
+            self.mend(spec, world);
             let f = self.faces(spec, world, sweep == 0);
+            self.mend(spec, world);
             self.last_edge_contacts += e;
             self.last_face_contacts += f;
             if e + f == 0 {
@@ -176,7 +365,22 @@ impl ObstacleContact {
                 break;
             }
         }
+        if self.coherence.broken {
+            // Broken in the last revisit: the next `apply` starts afresh.
+            self.coherence.broken = false;
+            self.coherence.valid = false;
+        }
         contacts
+    }
+
+    /// After a correction broke a flat-region certificate (`broken`): the
+    /// candidates again, with the vertex's pairs, and a new epoch next time.
+    fn mend(&mut self, spec: &CollisionSpec, world: &World) {
+        if self.coherence.broken {
+            self.coherence.broken = false;
+            self.coherence.valid = false;
+            self.candidates(spec, world);
+        }
     }
 
     /// The vertex pass again for the vertices the last sweep moved (the
@@ -190,7 +394,7 @@ impl ObstacleContact {
             let i = i as usize;
             self.is_touched[i] = false;
             self.is_recent[i] = true;
-            contacts += self.vertex(spec, world, i, margin, true);
+            contacts += self.vertex(spec, world, i, margin, true, false);
         }
         self.recent.clear();
         self.recent.extend_from_slice(&touched);
@@ -215,10 +419,28 @@ impl ObstacleContact {
     /// the (curved) obstacle and not all are fixed. A revisit recomputes only
     /// vertices that had an entry (they belonged to an edge or face in
     /// contact), so no pair outside the set gains entries in this `apply`.
+    ///
+    /// With coherence the same holds for the epoch: the pairs whose vertices
+    /// are all `near` (within the margin plus the slack at its start), built
+    /// once per epoch.
     fn candidates(&mut self, spec: &CollisionSpec, world: &World) {
         let n_obs = spec.obstacles.len();
         let fixed = &world.topo.is_fixed;
-        let cached = |v: usize, k: usize| !self.cache[v * n_obs + k][0].is_nan();
+        let co = &self.coherence;
+        let cached = |v: usize, k: usize| {
+            if co.on {
+                co.near[v * n_obs + k]
+            } else {
+                !self.cache[v * n_obs + k][0].is_nan()
+            }
+        };
+        // All vertices certainly in one flat region for the epoch (their
+        // certificate covers twice the slack, so a correction would have to
+        // move one by S in one `apply` to break it; `broken` then).
+        let flat = |vs: &[usize], k: usize| {
+            let r = if co.on { co.region[vs[0] * n_obs + k] } else { 0 };
+            r != 0 && vs.iter().all(|&v| co.region[v * n_obs + k] == r)
+        };
         self.cand_edges.clear();
         self.cand_faces.clear();
         for (k, o) in spec.obstacles.iter().enumerate() {
@@ -227,23 +449,31 @@ impl ObstacleContact {
             }
             for (ei, &[a, b]) in self.edges.iter().enumerate() {
                 let (a, b) = (a as usize, b as usize);
-                if !(fixed[a] && fixed[b]) && cached(a, k) && cached(b, k) {
+                if !(fixed[a] && fixed[b]) && cached(a, k) && cached(b, k) && !flat(&[a, b], k) {
                     self.cand_edges.push([ei as u32, k as u32]);
                 }
             }
             for (ti, t) in world.topo.mesh.triangles.iter().enumerate() {
                 let t = t.map(|v| v as usize);
-                if !t.iter().all(|&v| fixed[v]) && t.iter().all(|&v| cached(v, k)) {
+                if !t.iter().all(|&v| fixed[v]) && t.iter().all(|&v| cached(v, k)) && !flat(&t, k) {
                     self.cand_faces.push([ti as u32, k as u32]);
                 }
             }
         }
+        let co = &mut self.coherence;
+        co.edge.clear();
+        co.edge.resize(self.cand_edges.len(), f64::NEG_INFINITY);
+        co.face.clear();
+        co.face.resize(self.cand_faces.len(), f64::NEG_INFINITY);
     }
 
     /// Records that `idx` moved in this sweep, `depth` deep.
-    fn touch(&mut self, idx: &[usize], depth: f64) {
+    fn touch(&mut self, x: &[f64], idx: &[usize], depth: f64) {
         self.deepest = self.deepest.max(depth);
         for &i in idx {
+            if self.coherence.on {
+                self.coherence.moved(x, i, self.n_obs);
+            }
             if !self.is_touched[i] {
                 self.is_touched[i] = true;
                 self.touched.push(i as u32);
@@ -254,6 +484,8 @@ impl ObstacleContact {
     /// Obstacle contacts of every moving vertex; fills the distance cache
     /// (for vertices within `margin` of the thickness) when `fill`. Returns
     /// how many. With `fill` false this is exactly the vertex-only contact.
+    /// With coherence, vertices whose bound clears the thickness are skipped
+    /// (their cache entries left `LAZY`).
     fn vertices(&mut self, spec: &CollisionSpec, world: &mut World, margin: f64, fill: bool) -> usize {
         let n = world.n_verts();
         if fill {
@@ -262,13 +494,14 @@ impl ObstacleContact {
         }
         let mut contacts = 0;
         for i in 0..n {
-            contacts += self.vertex(spec, world, i, margin, fill);
+            contacts += self.vertex(spec, world, i, margin, fill, fill);
         }
         contacts
     }
 
     /// Obstacle contacts of vertex `i` (none if fixed); its cache entries
-    /// when `fill`.
+    /// when `fill`. `lazy`: with coherence, a vertex whose bound clears the
+    /// thickness gets a `LAZY` entry instead of its exact distance.
     fn vertex(
         &mut self,
         spec: &CollisionSpec,
@@ -276,44 +509,132 @@ impl ObstacleContact {
         i: usize,
         margin: f64,
         fill: bool,
+        lazy: bool,
     ) -> usize {
         let n_obs = spec.obstacles.len();
         let fixed = world.topo.is_fixed[i];
         if fixed && !fill {
             return 0;
         }
+        let co_on = fill && self.coherence.on;
         let mut contacts = 0;
         for (k, (o, s)) in spec.obstacles.iter().zip(&spec.surfaces).enumerate() {
+            let ik = i * n_obs + k;
+            let th = s.thickness;
+            // The reach of the cache: at an epoch's start also the slack, to
+            // find every vertex that can come within the margin in it.
+            let mut reach = margin;
+            if co_on {
+                let co = &self.coherence;
+                if !co.near[ik] {
+                    self.cache[ik] = [f64::NAN; 4];
+                    continue;
+                }
+                let bound = co.vertex[ik] - co.disp[i];
+                if bound >= th + margin + GUARD {
+                    self.cache[ik] = [f64::NAN; 4];
+                    continue;
+                }
+                if lazy && bound >= th + GUARD {
+                    self.cache[ik] = [LAZY, 0.0, 0.0, 0.0];
+                    continue;
+                }
+                if co.starting {
+                    reach += co.slack;
+                }
+            }
             let p = at(&world.state.x, i);
-            if o.far(p, s.thickness + margin) {
+            if co_on {
+                let lower = o.lower_bound(p);
+                if lower >= th + reach {
+                    self.cache[ik] = [f64::NAN; 4];
+                    let co = &mut self.coherence;
+                    co.vertex[ik] = lower - co.disp[i];
+                    if co.starting {
+                        co.near[ik] = false;
+                    }
+                    continue;
+                }
+            } else if o.far(p, th + reach) {
                 if fill {
-                    self.cache[i * n_obs + k] = [f64::NAN; 4];
+                    self.cache[ik] = [f64::NAN; 4];
                 }
                 continue;
             }
-            let (d, nrm) = o.distance_warm(p, &mut self.vertex_hint[i * n_obs + k]);
+            self.last_exact += 1;
+            let (d, nrm) = o.distance_warm(p, &mut self.vertex_hint[ik]);
+            if co_on {
+                let co = &mut self.coherence;
+                co.vertex[ik] = d - co.disp[i];
+                if co.starting {
+                    if d >= th + reach {
+                        co.near[ik] = false;
+                    } else {
+                        co.near_any[i] = true;
+                        // Only a certificate covering twice the slack is
+                        // kept (so only a correction moving the vertex by S
+                        // in one `apply` breaks it).
+                        if let Some((r, clear)) = o.flat_region(p)
+                            && clear >= 2.0 * co.slack
+                        {
+                            co.region[ik] = r;
+                            co.region_clear[ik] = clear;
+                        }
+                    }
+                }
+            }
             if fill {
                 // After the projection below a moving vertex sits at the
                 // thickness, along the same normal.
-                let d_after = if fixed { d } else { d.max(s.thickness) };
-                self.cache[i * n_obs + k] = [d_after, nrm[0], nrm[1], nrm[2]];
+                let d_after = if fixed { d } else { d.max(th) };
+                self.cache[ik] = [d_after, nrm[0], nrm[1], nrm[2]];
             }
-            if fixed || d >= s.thickness {
+            if fixed || d >= th {
                 continue;
             }
             contacts += 1;
             for c in 0..3 {
-                world.state.x[3 * i + c] += (s.thickness - d) * nrm[c];
+                world.state.x[3 * i + c] += (th - d) * nrm[c];
+            }
+            if co_on {
+                self.coherence.moved(&world.state.x, i, n_obs);
             }
             respond_vertex(world, i, nrm, s);
         }
         contacts
     }
 
+    /// The cache entry of vertex `v` for obstacle `k`: `None` when it is
+    /// beyond the margin; a `LAZY` entry (the vertex pass skipped it, it has
+    /// not moved since) gets its exact distance now.
+    fn end(&mut self, spec: &CollisionSpec, world: &World, v: usize, k: usize) -> Option<[f64; 4]> {
+        let vk = v * spec.obstacles.len() + k;
+        let c = self.cache[vk];
+        if c[0].is_nan() {
+            return None;
+        }
+        if c[0] != LAZY {
+            return Some(c);
+        }
+        self.last_exact += 1;
+        let (d, nrm) = spec.obstacles[k].distance_warm(at(&world.state.x, v), &mut self.vertex_hint[vk]);
+        let co = &mut self.coherence;
+        co.vertex[vk] = d - co.disp[v];
+        // Not in contact (its bound cleared the thickness) unless fixed.
+        let d_after = if world.topo.is_fixed[v] {
+            d
+        } else {
+            d.max(spec.surfaces[k].thickness)
+        };
+        self.cache[vk] = [d_after, nrm[0], nrm[1], nrm[2]];
+        Some(self.cache[vk])
+    }
+
     /// Edges straddling a ridge or rim closer than the thickness, pushed out
     /// at their closest point. Returns how many.
     fn edges(&mut self, spec: &CollisionSpec, world: &mut World, first: bool) -> usize {
         let n_obs = spec.obstacles.len();
+        let on = self.coherence.on;
         let mut contacts = 0;
         for ci in 0..self.cand_edges.len() {
             let [ei, k] = self.cand_edges[ci].map(|v| v as usize);
@@ -323,47 +644,92 @@ impl ObstacleContact {
             if !first && !self.moved(a) && !self.moved(b) {
                 continue;
             }
-            let (o, s) = (&spec.obstacles[k], &spec.surfaces[k]);
-            let (ca, cb) = (self.cache[a * n_obs + k], self.cache[b * n_obs + k]);
-            if ca[0].is_nan() || cb[0].is_nan() {
+            let s = &spec.surfaces[k];
+            if on && self.coherence.edge[ci] - self.coherence.most(&[a, b]) >= s.thickness + GUARD {
                 continue;
             }
-            let (pa, pb) = (at(&world.state.x, a), at(&world.state.x, b));
-            let e = sub(pb, pa);
-            let (na, nb) = ([ca[1], ca[2], ca[3]], [cb[1], cb[2], cb[3]]);
-            let (ga, gb) = (dot(na, e), -dot(nb, e));
-            if ga >= 0.0 || gb >= 0.0 {
+            let (Some(ca), Some(cb)) = (self.end(spec, world, a, k), self.end(spec, world, b, k)) else {
                 continue;
-            }
-            // A convex function lies above its tangents at both ends:
-            // d(t) ≥ max(d_a + t g_a, d_b + (1 − t) g_b), whose lowest
-            // value bounds the edge's distance from below (never below
-            // the 1-Lipschitz bound (d_a + d_b − |e|)/2, since |g| ≤ |e|).
-            let t_x = ((cb[0] + gb - ca[0]) / (ga + gb)).clamp(0.0, 1.0);
-            if (ca[0] + t_x * ga).max(cb[0] + (1.0 - t_x) * gb) >= s.thickness {
-                continue;
-            }
-            let hint = &mut self.edge_hint[w];
-            let hit = closest_along(o, pa, e, [ga, -gb], self.warm[w], hint, s.thickness - SLOP);
-            if hit.t.is_finite() {
-                self.warm[w] = hit.t;
-            }
-            let (t, d, nrm) = (hit.t, hit.d, hit.n);
-            if !hit.within || d >= s.thickness - SLOP || !(t > 0.0 && t < 1.0) {
-                continue;
-            }
-            if push_out(world, &[a, b], &[1.0 - t, t], nrm, s, s.thickness - d) {
-                self.touch(&[a, b], s.thickness - d);
+            };
+            let (clear, hit) = self.edge_contact(spec, world, [a, b], [ca, cb], w, k);
+            if let Some(depth) = hit {
+                self.touch(&world.state.x, &[a, b], depth);
                 contacts += 1;
+            }
+            if on {
+                // An end moved by a push in this sweep has a cache entry
+                // from before it: no bound from it.
+                let stale = self.is_touched[a] || self.is_touched[b];
+                let co = &mut self.coherence;
+                co.edge[ci] = if stale || hit.is_some() {
+                    f64::NEG_INFINITY
+                } else {
+                    clear - co.most(&[a, b])
+                };
             }
         }
         contacts
     }
 
+    /// One edge `[a, b]` (end cache entries `c`, warm-start slot `w`) against
+    /// obstacle `k`: pushed out at its closest point when closer than the
+    /// thickness. Returns a lower bound of its distance (before any push)
+    /// and the depth pushed, if it was.
+    fn edge_contact(
+        &mut self,
+        spec: &CollisionSpec,
+        world: &mut World,
+        [a, b]: [usize; 2],
+        [ca, cb]: [[f64; 4]; 2],
+        w: usize,
+        k: usize,
+    ) -> (f64, Option<f64>) {
+        let (o, s) = (&spec.obstacles[k], &spec.surfaces[k]);
+        let (pa, pb) = (at(&world.state.x, a), at(&world.state.x, b));
+        let e = sub(pb, pa);
+        let (na, nb) = ([ca[1], ca[2], ca[3]], [cb[1], cb[2], cb[3]]);
+        let (ga, gb) = (dot(na, e), -dot(nb, e));
+        if ga >= 0.0 || gb >= 0.0 {
+            // Convex along the edge and not decreasing inwards from an end:
+            // no point of the edge is closer than that end.
+            let clear = match (ga >= 0.0, gb >= 0.0) {
+                (true, true) => ca[0].min(cb[0]),
+                (true, false) => ca[0],
+                _ => cb[0],
+            };
+            return (clear, None);
+        }
+        // A convex function lies above its tangents at both ends:
+        // d(t) ≥ max(d_a + t g_a, d_b + (1 − t) g_b), whose lowest
+        // value bounds the edge's distance from below (never below
+        // the 1-Lipschitz bound (d_a + d_b − |e|)/2, since |g| ≤ |e|).
+        let t_x = ((cb[0] + gb - ca[0]) / (ga + gb)).clamp(0.0, 1.0);
+        let tangents = (ca[0] + t_x * ga).max(cb[0] + (1.0 - t_x) * gb);
+        if tangents >= s.thickness {
+            return (tangents, None);
+        }
+        let hint = &mut self.edge_hint[w];
+        let hit = closest_along(o, pa, e, [ga, -gb], self.warm[w], hint, s.thickness - SLOP);
+        self.last_exact += hit.evals;
+        if hit.t.is_finite() {
+            self.warm[w] = hit.t;
+        }
+        let clear = hit.lower.max(tangents);
+        let (t, d, nrm) = (hit.t, hit.d, hit.n);
+        if !hit.within || d >= s.thickness - SLOP || !(t > 0.0 && t < 1.0) {
+            return (clear, None);
+        }
+        if push_out(world, &[a, b], &[1.0 - t, t], nrm, s, s.thickness - d) {
+            (clear, Some(s.thickness - d))
+        } else {
+            (clear, None)
+        }
+    }
+
     /// Faces whose interior comes closer than the thickness to a corner or
     /// tangent point of an obstacle, pushed out there. Returns how many.
     fn faces(&mut self, spec: &CollisionSpec, world: &mut World, first: bool) -> usize {
-        let n_obs = spec.obstacles.len();
+        let on = self.coherence.on;
         let mut contacts = 0;
         for ci in 0..self.cand_faces.len() {
             let [ti, k] = self.cand_faces[ci].map(|v| v as usize);
@@ -371,210 +737,126 @@ impl ObstacleContact {
             if !first && !tri.iter().any(|&v| self.moved(v)) {
                 continue;
             }
-            let (o, s) = (&spec.obstacles[k], &spec.surfaces[k]);
-            let c = tri.map(|v| self.cache[v * n_obs + k]);
-            if c.iter().any(|ci| ci[0].is_nan()) {
+            let s = &spec.surfaces[k];
+            if on && self.coherence.face[ci] - self.coherence.most(&tri) >= s.thickness + GUARD {
                 continue;
             }
-            let n_v = c.map(|ci| [ci[1], ci[2], ci[3]]);
-            // One normal at all three vertices: they lie over one flat
-            // face of the solid (or inside one face's region), a convex
-            // set on which the distance is linear, so the face's
-            // closest point is a vertex.
-            if n_v[0] == n_v[1] && n_v[1] == n_v[2] {
+            let mut c = [[0.0; 4]; 3];
+            let mut all = true;
+            for (cv, &v) in c.iter_mut().zip(&tri) {
+                match self.end(spec, world, v, k) {
+                    Some(e) => *cv = e,
+                    None => {
+                        all = false;
+                        break;
+                    }
+                }
+            }
+            if !all {
                 continue;
             }
-            let x = tri.map(|v| at(&world.state.x, v));
-            // The distance is convex: it lies above its tangent plane at
-            // each vertex, d(x) ≥ d_i + n_i · (x − x_i), which is linear
-            // over the face and so least at a vertex. The best of the three
-            // bounds the face from below (tighter than the 1-Lipschitz
-            // d_i − max_j |x_j − x_i|, and without square roots).
-            let mut bound = f64::NEG_INFINITY;
-            for i in 0..3 {
-                let (j, l) = ((i + 1) % 3, (i + 2) % 3);
-                let lin = |q: usize| c[i][0] + dot(n_v[i], sub(x[q], x[i]));
-                bound = bound.max(c[i][0].min(lin(j)).min(lin(l)));
-            }
-            if bound >= s.thickness {
-                continue;
-            }
-            let (e1, e2) = (sub(x[1], x[0]), sub(x[2], x[0]));
-            let m = cross(e1, e2);
-            let m_len = norm(m);
-            if m_len == 0.0 || !m_len.is_finite() {
-                continue;
-            }
-            // The face normal on the cloth's side: the vertices are
-            // outside after the vertex pass, their normals point there.
-            let side = dot(m, add(add(n_v[0], n_v[1]), n_v[2]));
-            if side == 0.0 || !side.is_finite() {
-                continue;
-            }
-            let nrm = scale(m, side.signum() / m_len);
-            let Some(sp) = o.support(nrm) else { continue };
-            let d = dot(nrm, sub(x[0], sp));
-            if d >= s.thickness - SLOP {
-                continue;
-            }
-            // Barycentric coordinates of the support point's projection.
-            let r = sub(sp, x[0]);
-            let (d11, d12, d22) = (dot(e1, e1), dot(e1, e2), dot(e2, e2));
-            let (r1, r2) = (dot(r, e1), dot(r, e2));
-            let det = d11 * d22 - d12 * d12;
-            if det <= 0.0 {
-                continue;
-            }
-            let b1 = (d22 * r1 - d12 * r2) / det;
-            let b2 = (d11 * r2 - d12 * r1) / det;
-            let b0 = 1.0 - b1 - b2;
-            // On the boundary the edge and vertex passes decide.
-            if !(b0 > 0.0 && b1 > 0.0 && b2 > 0.0) {
-                continue;
-            }
-            if push_out(world, &tri, &[b0, b1, b2], nrm, s, s.thickness - d) {
-                self.touch(&tri, s.thickness - d);
+            let (clear, hit) = face_contact(world, &spec.obstacles[k], s, tri, c);
+            if let Some(depth) = hit {
+                self.touch(&world.state.x, &tri, depth);
                 contacts += 1;
+            }
+            if on {
+                // As for edges: entries from before a push give no bound.
+                let stale = tri.iter().any(|&v| self.is_touched[v]);
+                let co = &mut self.coherence;
+                co.face[ci] = if stale || hit.is_some() {
+                    f64::NEG_INFINITY
+                } else {
+                    clear - co.most(&tri)
+                };
             }
         }
         contacts
     }
 }
 
-/// One end of the search bracket: parameter, derivative n · e (the true
-/// one, for the bound, and the Illinois-weighted one, for the interpolation)
-/// and distance (NaN while it is the edge's cached end, not yet evaluated
-/// in this search).
-#[derive(Clone, Copy)]
-struct End {
-    t: f64,
-    slope: f64,
-    weighted: f64,
-    d: f64,
-}
-
-/// What an edge search found.
-struct EdgeHit {
-    /// Parameter of the closest point evaluated (the warm start of the next
-    /// search of this edge).
-    t: f64,
-    /// Signed distance and normal there.
-    d: f64,
-    n: [f64; 3],
-    /// False when convexity proved the whole edge at least `limit` away.
-    within: bool,
-}
-
-/// The point of segment p + t e (t in [0, 1]) closest to the convex
-/// obstacle: the root of the derivative d'(t) = n(t) · e, bracketed by
-/// d'(0) = `g0` < 0 < d'(1) = `g1`. With a warm start `warm` in (0, 1) (the
-/// last search's result; t barely moves between steps) it first probes
-/// there and steps outwards by `WARM_STEP`, doubling, until the root is
-/// bracketed by two evaluated points; then regula falsi with the Illinois
-/// halving. Once both bracket ends are evaluated, convexity puts the edge's
-/// minimum above the tangents' intersection: the search stops when that bound
-/// is within `SEARCH_TOL` of the best distance found, or reports no contact
-/// (`within` false) when the bound is at least `limit`. It also stops when
-/// |d'(t)| (t₁ − t₀) < `SEARCH_TOL` (d(t) − d_min ≤ |d'(t)| |t − t*|).
-fn closest_along(
+/// One face `tri` (vertex cache entries `c`) against obstacle `o`: pushed
+/// out at the support point's projection when that falls inside and is
+/// closer than the thickness. Returns a lower bound of the face's distance
+/// (before any push) and the depth pushed, if it was.
+fn face_contact(
+    world: &mut World,
     o: &Obstacle,
-    p: [f64; 3],
-    e: [f64; 3],
-    g: [f64; 2],
-    warm: f64,
-    hint: &mut f64,
-    limit: f64,
-) -> EdgeHit {
-    let mut lo = End {
-        t: 0.0,
-        slope: g[0],
-        weighted: g[0],
-        d: f64::NAN,
-    };
-    let mut hi = End {
-        t: 1.0,
-        slope: g[1],
-        weighted: g[1],
-        d: f64::NAN,
-    };
-    let mut best = EdgeHit {
-        t: f64::NAN,
-        d: f64::INFINITY,
-        n: [0.0; 3],
-        within: true,
-    };
-    let mut next = (warm > 0.0 && warm < 1.0).then_some(warm);
-    let mut step = WARM_STEP;
-    let mut last_side = 0i8;
-    for _ in 0..EDGE_SEARCH_ITERS {
-        let t = match next.take() {
-            Some(t) if t > lo.t && t < hi.t => t,
-            _ => {
-                let t = (lo.t * hi.weighted - hi.t * lo.weighted) / (hi.weighted - lo.weighted);
-                if t > lo.t && t < hi.t {
-                    t
-                } else {
-                    0.5 * (lo.t + hi.t)
-                }
-            }
-        };
-        // Successive points of the search are close: each warm-starts the
-        // next's closest point (and the last this edge's next search).
-        let (d, n) = o.distance_warm(add(p, scale(e, t)), hint);
-        if d < best.d {
-            best = EdgeHit {
-                t,
-                d,
-                n,
-                within: true,
-            };
-        }
-        let f = dot(n, e);
-        if f.abs() * (hi.t - lo.t) < SEARCH_TOL {
-            break;
-        }
-        let warming = lo.d.is_nan() || hi.d.is_nan();
-        let end = End {
-            t,
-            slope: f,
-            weighted: f,
-            d,
-        };
-        if f < 0.0 {
-            lo = end;
-            if last_side == -1 {
-                hi.weighted *= 0.5;
-            }
-            last_side = -1;
-        } else {
-            hi = end;
-            if last_side == 1 {
-                lo.weighted *= 0.5;
-            }
-            last_side = 1;
-        }
-        if warming && warm > 0.0 && warm < 1.0 {
-            // Towards the root, by a growing step.
-            next = Some(if f < 0.0 { t + step } else { t - step });
-            step *= 2.0;
-            last_side = 0;
-        }
-        if lo.d.is_nan() || hi.d.is_nan() {
-            continue;
-        }
-        // d ≥ max(d₀ + s₀ (t − t₀), d₁ + s₁ (t − t₁)) on the bracket.
-        let t_x =
-            ((hi.d - lo.d + lo.slope * lo.t - hi.slope * hi.t) / (lo.slope - hi.slope)).clamp(lo.t, hi.t);
-        let bound = (lo.d + lo.slope * (t_x - lo.t)).max(hi.d + hi.slope * (t_x - hi.t));
-        if bound >= limit {
-            best.within = false;
-            break;
-        }
-        if best.d - bound < SEARCH_TOL {
-            break;
-        }
+    s: &Surface,
+    tri: [usize; 3],
+    c: [[f64; 4]; 3],
+) -> (f64, Option<f64>) {
+    let n_v = c.map(|ci| [ci[1], ci[2], ci[3]]);
+    // One normal at all three vertices: they lie over one flat
+    // face of the solid (or inside one face's region), a convex
+    // set on which the distance is linear, so the face's
+    // closest point is a vertex.
+    if n_v[0] == n_v[1] && n_v[1] == n_v[2] {
+        return (c[0][0].min(c[1][0]).min(c[2][0]), None);
     }
-    best
+    let x = tri.map(|v| at(&world.state.x, v));
+    // The distance is convex: it lies above its tangent plane at
+    // each vertex, d(x) ≥ d_i + n_i · (x − x_i), which is linear
+    // over the face and so least at a vertex. The best of the three
+    // bounds the face from below (tighter than the 1-Lipschitz
+    // d_i − max_j |x_j − x_i|, and without square roots).
+    let mut bound = f64::NEG_INFINITY;
+    for i in 0..3 {
+        let (j, l) = ((i + 1) % 3, (i + 2) % 3);
+        let lin = |q: usize| c[i][0] + dot(n_v[i], sub(x[q], x[i]));
+        bound = bound.max(c[i][0].min(lin(j)).min(lin(l)));
+    }
+    if bound >= s.thickness {
+        return (bound, None);
+    }
+    let (e1, e2) = (sub(x[1], x[0]), sub(x[2], x[0]));
+    let m = cross(e1, e2);
+    let m_len = norm(m);
+    if m_len == 0.0 || !m_len.is_finite() {
+        return (bound, None);
+    }
+    // The face normal on the cloth's side: the vertices are
+    // outside after the vertex pass, their normals point there.
+    let side = dot(m, add(add(n_v[0], n_v[1]), n_v[2]));
+    if side == 0.0 || !side.is_finite() {
+        return (bound, None);
+    }
+    let nrm = scale(m, side.signum() / m_len);
+    let Some(sp) = o.support(nrm) else {
+        return (bound, None);
+    };
+    // Every point of the solid lies below the support plane: the face's
+    // plane is at least d from it.
+    let d = dot(nrm, sub(x[0], sp));
+    let clear = bound.max(d);
+    if d >= s.thickness - SLOP {
+        return (clear, None);
+    }
+    // Barycentric coordinates of the support point's projection.
+    let r = sub(sp, x[0]);
+    let (d11, d12, d22) = (dot(e1, e1), dot(e1, e2), dot(e2, e2));
+    let (r1, r2) = (dot(r, e1), dot(r, e2));
+    let det = d11 * d22 - d12 * d12;
+    if det <= 0.0 {
+        return (clear, None);
+    }
+    let b1 = (d22 * r1 - d12 * r2) / det;
+    let b2 = (d11 * r2 - d12 * r1) / det;
+    let b0 = 1.0 - b1 - b2;
+    // On the boundary the edge and vertex passes decide.
+    if !(b0 > 0.0 && b1 > 0.0 && b2 > 0.0) {
+        return (clear, None);
+    }
+    if push_out(world, &tri, &[b0, b1, b2], nrm, s, s.thickness - d) {
+        (clear, Some(s.thickness - d))
+    } else {
+        (clear, None)
+    }
+}
+
+/// The largest thickness over the obstacles' surfaces, m.
+fn max_thickness(spec: &CollisionSpec) -> f64 {
+    spec.surfaces.iter().map(|s| s.thickness).fold(0.0, f64::max)
 }
 
 /// Moves the contact point Σ c_k x_k (vertices `idx`) by `depth` along `nrm`,

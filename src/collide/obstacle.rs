@@ -39,6 +39,11 @@ pub struct Surface {
     pub restitution: f64,
 }
 
+/// Relative Newton step (of the Lagrange parameter s, scaled by s + 1 > 0)
+/// below which the ellipse closest-point iteration has converged: the next
+/// error is about 3 NEWTON_STEP_TOL² ≈ 3 × 10⁻¹⁶, round-off.
+const NEWTON_STEP_TOL: f64 = 1e-8;
+
 /// Closest point to (y0, y1) ≥ 0 on the ellipse (x0/e0)² + (x1/e1)² = 1 with
 /// e0 ≥ e1 > 0, by a root of Eberly's function of the Lagrange parameter s
 /// ("Distance from a point to an ellipse"): robust for every point, inside
@@ -89,7 +94,17 @@ fn ellipse_closest_quadrant(e0: f64, e1: f64, y0: f64, y1: f64, hint: f64) -> ([
                 if f <= 0.0 || next.is_nan() || next <= s {
                     return ([r0 * y0 / (s + r0), y1 / (s + 1.0)], s);
                 }
+                // Newton's error after a step of length h is about
+                // (F''/2F') h² ≈ 3 h² / (s + 1): once h is below
+                // NEWTON_STEP_TOL (s + 1) the new iterate is the root to
+                // round-off, and evaluating F there once more (the old stop
+                // test, F ≤ 0 or no progress) only confirms it. Profiled: a
+                // warm start then takes two evaluations instead of four.
+                let converged = next - s <= NEWTON_STEP_TOL * (s + 1.0);
                 s = next.min(s1);
+                if converged {
+                    return ([r0 * y0 / (s + r0), y1 / (s + 1.0)], s);
+                }
             }
             s0 = s;
             for _ in 0..200 {
@@ -284,6 +299,85 @@ impl Obstacle {
 }
 
 impl Obstacle {
+    /// A cheap lower bound of the signed distance from `p` to the obstacle:
+    /// exact for planes and spheres; for boxes and tables positive outside
+    /// their bounding sphere or slab and cylinder (possibly far below the
+    /// distance), −∞ elsewhere.
+    pub(crate) fn lower_bound(&self, p: [f64; 3]) -> f64 {
+        match *self {
+            Obstacle::Plane { point, normal } => dot(sub(p, point), normal),
+            Obstacle::Sphere { center, radius } => norm(sub(p, center)) - radius,
+            Obstacle::Box {
+                center, half_extents, ..
+            } => positive_or_none(norm(sub(p, center)) - norm(half_extents)),
+            Obstacle::EllipticTable {
+                center,
+                semi_axes,
+                height,
+                ..
+            } => {
+                // The table lies in the slab below its top and in the
+                // ellipse's cylinder, outside of which the distance is at
+                // least (ρ − 1) b_min (as in `far`).
+                let (dx, dy) = (p[0] - center[0], p[1] - center[1]);
+                let rho = len2(dx / semi_axes[0], dy / semi_axes[1]);
+                let above = p[2] - center[2];
+                let below = center[2] - height - p[2];
+                let out = (rho - 1.0) * semi_axes[0].min(semi_axes[1]);
+                positive_or_none(above.max(below).max(out))
+            }
+        }
+    }
+
+    /// Where the distance's gradient is one constant normal around `p`: a
+    /// region id (the same id, the same normal, bit for bit, from
+    /// `distance`) and a lower bound of how far `p` can move before it may
+    /// leave that region. `None` where there is no such region (curved
+    /// parts) or for a plane (one region everywhere; it needs none). The
+    /// table's top and bottom faces (the fast path of `distance`) and the
+    /// box's faces (outside, over the face) have one.
+    pub(crate) fn flat_region(&self, p: [f64; 3]) -> Option<(u8, f64)> {
+        match *self {
+            Obstacle::Plane { .. } | Obstacle::Sphere { .. } => None,
+            Obstacle::Box {
+                center,
+                half_extents,
+                axes,
+            } => {
+                let r = sub(p, center);
+                let loc = [dot(r, axes[0]), dot(r, axes[1]), dot(r, axes[2])];
+                let q = [0, 1, 2].map(|k| loc[k].abs() - half_extents[k]);
+                // Outside exactly one face's slab: the normal is that face's
+                // while q_k stays positive and the others negative (each
+                // moves by at most the displacement).
+                let k = (0..3).find(|&k| q[k] > 0.0)?;
+                let clear = (0..3)
+                    .map(|j| if j == k { q[j] } else { -q[j] })
+                    .fold(f64::INFINITY, f64::min);
+                (clear > 0.0).then_some((1 + 2 * k as u8 + u8::from(loc[k] >= 0.0), clear))
+            }
+            Obstacle::EllipticTable {
+                center,
+                semi_axes: [a, b],
+                height,
+                rim_radius: rim,
+            } => {
+                // `distance`'s fast path: ρ < 1, wx_max ≤ 0 and wx_max ≤ wy,
+                // where wx_max = rim − (1 − ρ) b_min is 1-Lipschitz (ρ's
+                // gradient is at most 1/b_min) and so are wy and dz. A move
+                // by δ keeps them while δ < −wx_max, 2δ < wy − wx_max and
+                // δ < |dz| (the side); then ρ < 1 follows from wx_max < 0.
+                let (dx, dy) = (p[0] - center[0], p[1] - center[1]);
+                let dz = p[2] - (center[2] - 0.5 * height);
+                let wy = dz.abs() - 0.5 * height + rim;
+                let rho = ((dx / a).powi(2) + (dy / b).powi(2)).sqrt();
+                let wx_max = -(1.0 - rho) * a.min(b) + rim;
+                let clear = (-wx_max).min(0.5 * (wy - wx_max)).min(dz.abs());
+                (rho < 1.0 && clear > 0.0).then_some((if dz >= 0.0 { 1 } else { 2 }, clear))
+            }
+        }
+    }
+
     /// Support point of the solid in unit direction `n`: a point of the
     /// obstacle farthest along `n` (argmax of n · x over the solid), or
     /// `None` for a plane (unbounded). A cloth face with outward normal `n`
@@ -337,6 +431,11 @@ impl Obstacle {
             }
         }
     }
+}
+
+/// `v` when positive, else −∞ (a bound that only holds outside).
+fn positive_or_none(v: f64) -> f64 {
+    if v > 0.0 { v } else { f64::NEG_INFINITY }
 }
 
 /// Length of (x, y). The table's lengths are metres, far from overflow, and
@@ -513,5 +612,98 @@ impl Obstacle {
                 (pos, tri)
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A small deterministic generator (xorshift), uniform in [−1, 1).
+    struct Rng(u64);
+    impl Rng {
+        fn signed(&mut self) -> f64 {
+            self.0 ^= self.0 << 13;
+            self.0 ^= self.0 >> 7;
+            self.0 ^= self.0 << 17;
+            (self.0 >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+        }
+    }
+
+    fn shapes() -> [Obstacle; 4] {
+        let (s, c) = 0.7f64.sin_cos();
+        [
+            Obstacle::EllipticTable {
+                center: [0.0, 0.0, -0.02],
+                semi_axes: [0.6, 0.4],
+                height: 0.05,
+                rim_radius: 0.01,
+            },
+            Obstacle::Box {
+                center: [0.1, -0.1, 0.2],
+                half_extents: [0.3, 0.2, 0.1],
+                axes: [[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]],
+            },
+            Obstacle::Sphere {
+                center: [0.0, 0.1, 0.0],
+                radius: 0.3,
+            },
+            Obstacle::Plane {
+                point: [0.0, 0.0, -0.5],
+                normal: [0.0, 0.0, 1.0],
+            },
+        ]
+    }
+
+    /// The bounds the obstacle contact's temporal coherence rests on: the
+    /// cheap lower bound never exceeds the distance, and a point inside a
+    /// flat-region certificate, moved by less than its clearance, keeps the
+    /// region and gets the same normal, bit for bit.
+    #[test]
+    fn lower_bounds_and_flat_region_certificates_hold() {
+        let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
+        let mut certified = [0usize; 4];
+        for (si, o) in shapes().iter().enumerate() {
+            for _ in 0..20_000 {
+                let p = [0.9 * rng.signed(), 0.9 * rng.signed(), 0.3 * rng.signed()];
+                let (d, n) = o.distance(p);
+                let lower = o.lower_bound(p);
+                assert!(
+                    lower <= d + 1e-15,
+                    "{o:?} at {p:?}: bound {lower} above distance {d}"
+                );
+                let Some((region, clear)) = o.flat_region(p) else {
+                    continue;
+                };
+                certified[si] += 1;
+                // Moved by up to 0.999 of the clearance in a random direction.
+                let dir = [rng.signed(), rng.signed(), rng.signed()];
+                let len = norm(dir);
+                if len == 0.0 {
+                    continue;
+                }
+                let step = 0.999 * clear * (0.5 + 0.5 * rng.signed().abs());
+                let q = add(p, scale(dir, step / len));
+                let (_, m) = o.distance(q);
+                assert!(
+                    m[0] == n[0] && m[1] == n[1] && m[2] == n[2],
+                    "{o:?}: normal changed inside the certificate, {n:?} at {p:?} and {m:?} at {q:?}"
+                );
+                let moved = o.flat_region(q).map(|r| r.0);
+                assert!(
+                    moved.is_none() || moved == Some(region),
+                    "{o:?}: region changed from {region} to {moved:?}"
+                );
+            }
+        }
+        assert!(
+            certified[0] > 1000 && certified[1] > 1000,
+            "few certified points: {certified:?}"
+        );
+        assert_eq!(
+            certified[2] + certified[3],
+            0,
+            "curved or unbounded shapes certified"
+        );
     }
 }
