@@ -100,6 +100,12 @@ pub struct ImpactStats {
     /// Crossing pairs left after the last round: 0 unless a prescribed
     /// (moving pinned) vertex drives a crossing.
     pub unresolved: u64,
+    /// Times the obstacle pass after the self-collision moved a vertex and
+    /// the whole pass above ran again on the moved state (`recheck`), and
+    /// the crossings those runs found (re-query hits and pairs sent to the
+    /// zones, as counted above: they are included there too).
+    pub obstacle_rechecks: u64,
+    pub recheck_hits: u64,
 }
 
 impl ImpactStats {
@@ -111,6 +117,22 @@ impl ImpactStats {
         self.zones_reverted += o.zones_reverted;
         self.zone_vertices += o.zone_vertices;
         self.unresolved += o.unresolved;
+        self.obstacle_rechecks += o.obstacle_rechecks;
+        self.recheck_hits += o.recheck_hits;
+    }
+
+    /// The counts of `self` less those of `o` (`o` an earlier state of the
+    /// same step's counters, so nothing goes below zero).
+    fn sub(&mut self, o: &ImpactStats) {
+        self.requery_passes -= o.requery_passes;
+        self.requery_hits -= o.requery_hits;
+        self.zone_rounds -= o.zone_rounds;
+        self.zones -= o.zones;
+        self.zones_reverted -= o.zones_reverted;
+        self.zone_vertices -= o.zone_vertices;
+        self.unresolved -= o.unresolved;
+        self.obstacle_rechecks -= o.obstacle_rechecks;
+        self.recheck_hits -= o.recheck_hits;
     }
 }
 
@@ -176,6 +198,12 @@ pub(crate) struct ImpactZones {
     /// End positions and velocities before the zones moved anything.
     x_base: Vec<f64>,
     w_base: Vec<f64>,
+    /// Whether the last `settle` decided the step from the sweeps alone
+    /// (`nothing_crosses`): then nothing but the sweeps (and what `recheck`
+    /// adds to their `shift`) has moved a vertex since the filter.
+    shortcut: bool,
+    /// Crossings found by the last `settle`.
+    found: u64,
     pub(crate) last: ImpactStats,
     pub(crate) total: ImpactStats,
 }
@@ -197,6 +225,8 @@ impl Default for ImpactZones {
             members: Vec::new(),
             x_base: Vec::new(),
             w_base: Vec::new(),
+            shortcut: false,
+            found: 0,
             last: ImpactStats::default(),
             total: ImpactStats::default(),
         }
@@ -217,25 +247,82 @@ impl ImpactZones {
         sweeps: Sweeps,
     ) -> usize {
         self.last = ImpactStats::default();
+        self.shortcut = false;
+        self.run(world, list, cloth, have_prev, sweeps, false)
+    }
+
+    /// Runs the pass again after the obstacle pass that follows the
+    /// self-collision moved vertices (an obstacle pushing the lower layer
+    /// out can push it through the upper one): the same re-query from the
+    /// step's start positions, zones and final guard, whose revert
+    /// positions (the start of the step) were outside the obstacles too.
+    /// `sweeps.shift` must include the obstacle pass's moves; the shortcut
+    /// from the sweeps' knowledge is only taken when the first run took it
+    /// (otherwise the re-query or the zones moved vertices the `shift` does
+    /// not account for). Counts into the same `last` and `total`.
+    pub(super) fn recheck(
+        &mut self,
+        world: &mut World,
+        list: &mut Candidates,
+        cloth: Cloth,
+        have_prev: bool,
+        sweeps: Sweeps,
+    ) -> usize {
+        self.run(world, list, cloth, have_prev, sweeps, true)
+    }
+
+    fn run(
+        &mut self,
+        world: &mut World,
+        list: &mut Candidates,
+        cloth: Cloth,
+        have_prev: bool,
+        sweeps: Sweeps,
+        recheck: bool,
+    ) -> usize {
         if !self.enabled || !have_prev || cloth.x_prev.len() != world.state.x.len() {
             return 0;
         }
-        if self.requery_passes > 0 && nothing_crosses(world, &cloth, &sweeps) {
+        let before = self.last;
+        let shortcut = !recheck || self.shortcut;
+        self.found = 0;
+        let changes = self.passes(world, list, &cloth, &sweeps, shortcut);
+        if recheck {
+            self.last.obstacle_rechecks += 1;
+            self.last.recheck_hits += self.found;
+        }
+        let mut delta = self.last;
+        delta.sub(&before);
+        self.total.add(&delta);
+        changes
+    }
+
+    /// The re-query passes and, when they leave crossings, the zones.
+    fn passes(
+        &mut self,
+        world: &mut World,
+        list: &mut Candidates,
+        cloth: &Cloth,
+        sweeps: &Sweeps,
+        shortcut: bool,
+    ) -> usize {
+        if shortcut && self.requery_passes > 0 && nothing_crosses(world, cloth, sweeps) {
             // What the first re-query pass would find: nothing.
-            self.last.requery_passes = 1;
-            let last = self.last;
-            self.total.add(&last);
+            self.last.requery_passes += 1;
+            self.shortcut = true;
             return 0;
         }
+        self.shortcut = false;
         let mut changes = 0;
-        self.gather(world, list, &cloth);
+        self.gather(world, list, cloth);
         self.mark_all_dirty(world.n_verts());
         let mut clean = false;
         for _ in 0..self.requery_passes {
-            self.regather_if_moved(world, list, &cloth);
+            self.regather_if_moved(world, list, cloth);
             self.last.requery_passes += 1;
-            let (found, resolved) = self.check(world, &cloth, true);
+            let (found, resolved) = self.check(world, cloth, true);
             self.last.requery_hits += found as u64;
+            self.found += found as u64;
             changes += resolved;
             if found == 0 {
                 clean = true;
@@ -243,10 +330,8 @@ impl ImpactZones {
             }
         }
         if !clean {
-            changes += self.zones(world, list, &cloth);
+            changes += self.zones(world, list, cloth);
         }
-        let last = self.last;
-        self.total.add(&last);
         changes
     }
 
@@ -447,6 +532,9 @@ impl ImpactZones {
         for round in 0..MAX_ROUNDS {
             self.regather_if_moved(world, list, cloth);
             let (found, _) = self.check(world, cloth, false);
+            if round == 0 {
+                self.found += found as u64;
+            }
             if found == 0 {
                 break;
             }

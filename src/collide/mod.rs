@@ -229,9 +229,11 @@ impl Collider {
             total += prox + ccd;
             let t2 = std::time::Instant::now();
             self.totals.self_wall_s += (t2 - t1).as_secs_f64();
-            if prox + ccd > 0 {
+            let repass = prox + ccd > 0;
+            if repass {
                 // Self-contact can push the lower layer into an obstacle:
-                // obstacles have the last word.
+                // the obstacles push it out again.
+                sc.mark_positions(world);
                 let again = self.obstacles(world);
                 total += again;
                 self.totals.obstacle_contacts += again as u64;
@@ -240,6 +242,11 @@ impl Collider {
             let t3 = std::time::Instant::now();
             self.totals.obstacle_wall_s += (t3 - t2).as_secs_f64();
             if let Some(sc) = &mut self.self_collider {
+                // That push can take a layer through another: a crossing
+                // state is never kept as the next step's start.
+                if repass {
+                    total += sc.recheck(world);
+                }
                 sc.finish(world);
             }
             self.totals.self_wall_s += t3.elapsed().as_secs_f64();

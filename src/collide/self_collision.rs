@@ -2,7 +2,7 @@
 //! each step by the swept boxes and then by distance, continuous check and
 //! proximity resolved by a few Gauss–Seidel sweeps.
 
-use rayon::prelude::*;
+mod filter;
 
 use super::SelfCollisionSpec;
 use super::broad::{Candidates, Prims, swept_boxes};
@@ -14,7 +14,8 @@ use super::narrow::{
 };
 use super::obstacle::sign;
 use crate::sim::World;
-use crate::sim::vec3::{add, at, between, cross, dot, lerp, norm, scale, sub};
+use crate::sim::vec3::{add, at, cross, dot, lerp, norm, scale, sub};
+use filter::{Filter, PairCache, compact, remap, run_chunks};
 
 /// Sweeps of continuous check + proximity per step (Gauss–Seidel).
 const SELF_ITERS: usize = 4;
@@ -25,106 +26,6 @@ const CCD_MARGIN: f64 = 0.25;
 /// Another sweep runs only when a sweep corrected some pair by more than
 /// this fraction of the thickness (or caught a crossing).
 const SETTLED: f64 = 1e-3;
-
-/// A pair's cached lower bound must clear a threshold by this fraction of h
-/// before the exact distance is skipped: far above the round-off of the
-/// distances (1e-15 m here) and of the near-parallel branch of
-/// `closest_segments` (about 1e-7 of an edge length), so the pairs kept are
-/// the ones the exact test keeps.
-const CACHE_SLACK: f64 = 1e-6;
-
-/// Pairs per chunk of the parallel filter. Fixed, so the chunks (and every
-/// result) do not depend on the thread count; lists shorter than one chunk
-/// run on the calling thread. Small enough that the few thousand pairs of a
-/// folded 625-vertex cloth keep two threads busy.
-pub(crate) const FILTER_CHUNK: usize = 512;
-
-/// `prune`'s verdict on a listed pair (bit flags).
-const BROAD: u8 = 1;
-/// Kept for the sweeps.
-const KEEP: u8 = 2;
-/// Marked for the continuous check.
-const CCD: u8 = 4;
-/// Its proximity test at the end of the step already said "apart": the
-/// first proximity sweep skips it unless a correction touches it.
-const CLEAN: u8 = 8;
-
-/// What the filter last computed exactly for one listed pair: the distance
-/// `d` and the pair's shape relative to its first vertex (vertex–triangle:
-/// the triangle's corners minus the vertex; edge–edge: p2 − p1, q1 − p1,
-/// q2 − p1). Distances do not change under a common translation and change
-/// by at most the corners' relative displacements (vertex–triangle: the
-/// largest of the three; edge–edge: |Δ(p2 − p1)| plus the larger of the
-/// other two), so `d` minus that bounds the pair's distance now from below,
-/// in any state: a pair whose bound clears the filter's threshold is decided
-/// without its exact distance, and the cache is only refreshed when the
-/// bound gets too loose. The bound holds whatever happened in between
-/// (resets included), so the cache never has to be invalidated.
-#[derive(Debug, Clone, Copy)]
-struct PairCache {
-    d: f64,
-    rel: [[f64; 3]; 3],
-}
-
-impl PairCache {
-    const NONE: PairCache = PairCache {
-        d: f64::NEG_INFINITY,
-        rel: [[0.0; 3]; 3],
-    };
-
-    /// Lower bound of a vertex–triangle pair's distance at shape `rel`
-    /// (NaN or −∞ when nothing is known).
-    #[inline]
-    fn lower_vt(&self, rel: &[[f64; 3]; 3]) -> f64 {
-        let m = (0..3)
-            .map(|j| norm2(sub(rel[j], self.rel[j])))
-            .fold(0.0, f64::max);
-        self.d - m.sqrt()
-    }
-
-    /// Lower bound of an edge–edge pair's distance at shape `rel`.
-    #[inline]
-    fn lower_ee(&self, rel: &[[f64; 3]; 3]) -> f64 {
-        let m = norm2(sub(rel[1], self.rel[1])).max(norm2(sub(rel[2], self.rel[2])));
-        self.d - norm(sub(rel[0], self.rel[0])) - m.sqrt()
-    }
-
-    /// Whether `lower_vt(rel) >= t` is certain, told without a square root
-    /// (the filter's hot path waited on them): max |Δ|² ≤ g², g = d − t less
-    /// a relative margin far above the round-off of both forms, so this
-    /// never says yes where `lower_vt` would say no.
-    #[inline]
-    fn clears_vt(&self, rel: &[[f64; 3]; 3], t: f64) -> bool {
-        // NaN propagates (where `f64::max` would drop it): not cleared.
-        let m = (0..3)
-            .map(|j| norm2(sub(rel[j], self.rel[j])))
-            .fold(0.0, |m, v| if v > m || v.is_nan() { v } else { m });
-        let g = self.gap_to(t);
-        g > 0.0 && m <= g * g
-    }
-
-    /// Whether `lower_ee(rel) >= t` is certain, without a square root:
-    /// (|a| + |b|)² ≤ 2 (|a|² + |b|²) ≤ g².
-    #[inline]
-    fn clears_ee(&self, rel: &[[f64; 3]; 3], t: f64) -> bool {
-        let a = norm2(sub(rel[0], self.rel[0]));
-        let b = norm2(sub(rel[1], self.rel[1])).max(norm2(sub(rel[2], self.rel[2])));
-        let g = self.gap_to(t);
-        g > 0.0 && 2.0 * (a + b) <= g * g
-    }
-
-    /// d − t less 10⁻¹² of their size (thousands of ulps): NaN or ≤ 0 when
-    /// nothing can be told.
-    #[inline]
-    fn gap_to(&self, t: f64) -> f64 {
-        (self.d - t) - 1e-12 * (self.d.abs() + t.abs())
-    }
-}
-
-#[inline]
-fn norm2(a: [f64; 3]) -> f64 {
-    dot(a, a)
-}
 
 /// Self-collision state: topology of the hashed primitives, the previous
 /// positions for the continuous check, and every scratch buffer.
@@ -169,6 +70,20 @@ pub(crate) struct SelfCollider {
     vt_keys: Vec<[u32; 2]>,
     ee_keys: Vec<[u32; 2]>,
     cache_scratch: Vec<PairCache>,
+    /// Per listed pair (aligned like the caches): the pair failed its last
+    /// box test and fails every test until its vertices' summed `travel`
+    /// reaches this (−∞: test it); see `Filter::box_gap`.
+    vt_expire: Vec<f64>,
+    ee_expire: Vec<f64>,
+    expire_scratch: Vec<f64>,
+    /// Per vertex: the summed moves of its swept box's faces over every
+    /// `prune` (each the largest change of a face coordinate from the
+    /// previous `prune`'s box, `prev_vbox`); per triangle and per edge, the
+    /// sum over its vertices.
+    travel: Vec<f64>,
+    tri_travel: Vec<f64>,
+    edge_travel: Vec<f64>,
+    prev_vbox: Vec<Aabb>,
     /// `list.rebuilds` when the keys were last remapped: the list is also
     /// rebuilt outside `gather` (the re-query in `impact`), and the caches
     /// must follow every rebuild.
@@ -181,9 +96,14 @@ pub(crate) struct SelfCollider {
     ee_dist: Vec<Dist>,
     vt_d: Vec<Dist>,
     ee_d: Vec<Dist>,
-    /// Per vertex: the sum of the distances the sweeps' corrections moved it
-    /// since `prune` (a bound on how far it is from where `prune` saw it).
+    /// Per vertex: the sum of the distances the sweeps' corrections (and
+    /// the obstacle pass after them, see `recheck`) moved it since `prune`
+    /// (a bound on how far it is from where `prune` saw it).
     shift: Vec<f64>,
+    /// Whether this step's `apply` had the previous step's positions.
+    have_prev: bool,
+    /// Positions before the obstacle pass after the self-collision.
+    x_mid: Vec<f64>,
     /// The active set of the sweeps: `clock` counts corrections within one
     /// `apply`, `touched[v]` is the clock of the last correction that moved
     /// vertex v, and `*_seen[k]` the clock at which pair k was last looked
@@ -230,6 +150,13 @@ impl SelfCollider {
             vt_keys: Vec::new(),
             ee_keys: Vec::new(),
             cache_scratch: Vec::new(),
+            vt_expire: Vec::new(),
+            ee_expire: Vec::new(),
+            expire_scratch: Vec::new(),
+            travel: Vec::new(),
+            tri_travel: Vec::new(),
+            edge_travel: Vec::new(),
+            prev_vbox: Vec::new(),
             keys_gen: u64::MAX,
             vt_flags: Vec::new(),
             ee_flags: Vec::new(),
@@ -238,6 +165,8 @@ impl SelfCollider {
             vt_d: Vec::new(),
             ee_d: Vec::new(),
             shift: Vec::new(),
+            have_prev: false,
+            x_mid: Vec::new(),
             clock: 1,
             touched: Vec::new(),
             vt_seen: Vec::new(),
@@ -261,6 +190,7 @@ impl SelfCollider {
     /// each pair's result depends on that pair alone, so the thread count
     /// never changes it.
     fn prune(&mut self, world: &World, have_prev: bool) {
+        self.update_travel();
         let x = &world.state.x;
         let xp = &self.x_prev;
         self.disp.clear();
@@ -275,20 +205,23 @@ impl SelfCollider {
             edge_box: &self.edge_box,
             tris: &self.tris,
             edges: &self.edges,
+            travel: &self.travel,
+            tri_travel: &self.tri_travel,
+            edge_travel: &self.edge_travel,
             h: self.h,
             have_prev,
         };
         run_chunks(
             &self.list.vt,
-            &mut self.vt_cache,
+            (&mut self.vt_cache, &mut self.vt_expire),
             (&mut self.vt_flags, &mut self.vt_dist),
-            |p, c| f.filter_vt(p, c),
+            |p, c, e| f.filter_vt(p, c, e),
         );
         run_chunks(
             &self.list.ee,
-            &mut self.ee_cache,
+            (&mut self.ee_cache, &mut self.ee_expire),
             (&mut self.ee_flags, &mut self.ee_dist),
-            |p, c| f.filter_ee(p, c),
+            |p, c, e| f.filter_ee(p, c, e),
         );
         let mut n_broad = (0, 0);
         n_broad.0 = compact(
@@ -310,6 +243,40 @@ impl SelfCollider {
         self.vt_ccd_seen.resize(self.vt.len(), 0);
         self.ee_ccd_seen.clear();
         self.ee_ccd_seen.resize(self.ee.len(), 0);
+    }
+
+    /// Adds each vertex's box move since the last `prune` to its `travel`
+    /// (the largest change of a face coordinate, NaN when not finite, which
+    /// then never clears a box test) and sums it per triangle and edge.
+    /// Without a previous box of the same shape everything starts over and
+    /// every pair is box-tested.
+    fn update_travel(&mut self) {
+        let n = self.vbox.len();
+        if self.prev_vbox.len() != n || self.travel.len() != n {
+            self.travel.clear();
+            self.travel.resize(n, 0.0);
+            self.vt_expire.fill(f64::NEG_INFINITY);
+            self.ee_expire.fill(f64::NEG_INFINITY);
+        } else {
+            for ((t, a), b) in self.travel.iter_mut().zip(&self.prev_vbox).zip(&self.vbox) {
+                let m = (0..3)
+                    .flat_map(|c| [a.min[c] - b.min[c], a.max[c] - b.max[c]])
+                    .map(f64::abs)
+                    .fold(0.0, |m, v| if v > m || v.is_nan() { v } else { m });
+                *t += m;
+            }
+        }
+        self.prev_vbox.clone_from(&self.vbox);
+        let tr = &self.travel;
+        self.tri_travel.clear();
+        self.tri_travel.extend(
+            self.tris
+                .iter()
+                .map(|t| tr[t[0] as usize] + tr[t[1] as usize] + tr[t[2] as usize]),
+        );
+        self.edge_travel.clear();
+        self.edge_travel
+            .extend(self.edges.iter().map(|e| tr[e[0] as usize] + tr[e[1] as usize]));
     }
 
     /// Broad phase: each vertex's swept box (start to end of the step); the
@@ -335,17 +302,36 @@ impl SelfCollider {
         if rebuilt || self.keys_gen != self.list.rebuilds {
             self.keys_gen = self.list.rebuilds;
             remap(
-                &mut self.vt_keys,
+                &self.vt_keys,
                 &self.list.vt,
                 &mut self.vt_cache,
                 &mut self.cache_scratch,
+                PairCache::NONE,
             );
             remap(
-                &mut self.ee_keys,
+                &self.ee_keys,
                 &self.list.ee,
                 &mut self.ee_cache,
                 &mut self.cache_scratch,
+                PairCache::NONE,
             );
+            let never = f64::NEG_INFINITY;
+            remap(
+                &self.vt_keys,
+                &self.list.vt,
+                &mut self.vt_expire,
+                &mut self.expire_scratch,
+                never,
+            );
+            remap(
+                &self.ee_keys,
+                &self.list.ee,
+                &mut self.ee_expire,
+                &mut self.expire_scratch,
+                never,
+            );
+            self.vt_keys.clone_from(&self.list.vt);
+            self.ee_keys.clone_from(&self.list.ee);
         }
         let vbox = &self.vbox;
         let union = |b: &mut Aabb, v: u32| {
@@ -574,6 +560,46 @@ impl SelfCollider {
             }
         }
         // Re-query with the corrected positions, impact zones, final guard.
+        self.have_prev = have_prev;
+        n_ccd += self.robust(world, false);
+        (n_prox, n_ccd)
+    }
+
+    /// Remembers the positions before the obstacle pass that follows the
+    /// self-collision (`recheck` finds what it moved).
+    pub(crate) fn mark_positions(&mut self, world: &World) {
+        self.x_mid.clear();
+        self.x_mid.extend_from_slice(&world.state.x);
+    }
+
+    /// After that obstacle pass: when it moved a vertex, the robust pass
+    /// runs again on the moved state (`ImpactZones::recheck`; the moves are
+    /// added to `shift`, which bounds every move since the filter). Returns
+    /// the changes it made.
+    pub(crate) fn recheck(&mut self, world: &mut World) -> usize {
+        let x = &world.state.x;
+        if self.x_mid.len() != x.len() || self.shift.len() != world.n_verts() {
+            return 0;
+        }
+        let mut moved = false;
+        for (i, s) in self.shift.iter_mut().enumerate() {
+            let d = norm(sub(at(x, i), at(&self.x_mid, i)));
+            // NaN counts as moved (and makes `shift` say so).
+            if d != 0.0 {
+                *s += d;
+                moved = true;
+            }
+        }
+        if !moved {
+            return 0;
+        }
+        self.robust(world, true)
+    }
+
+    /// The robust pass after the sweeps (`impact`): the first run, or the
+    /// re-run after the obstacle pass moved vertices.
+    fn robust(&mut self, world: &mut World, recheck: bool) -> usize {
+        let h = self.h;
         let cloth = Cloth {
             tris: &self.tris,
             edges: &self.edges,
@@ -589,10 +615,14 @@ impl SelfCollider {
             shift: &self.shift,
             safe_shift: safe_shift(h),
         };
-        n_ccd += self
-            .impact
-            .settle(world, &mut self.list, cloth, have_prev, sweeps);
-        (n_prox, n_ccd)
+        let have_prev = self.have_prev;
+        if recheck {
+            self.impact
+                .recheck(world, &mut self.list, cloth, have_prev, sweeps)
+        } else {
+            self.impact
+                .settle(world, &mut self.list, cloth, have_prev, sweeps)
+        }
     }
 
     /// (vertex–triangle, edge–edge) candidates from the hash, and those kept
@@ -681,300 +711,5 @@ impl SegmentGap {
             return None;
         }
         Some(([1.0 - s, s, -(1.0 - r), -r], scale(self.d_vec, 1.0 / d)))
-    }
-}
-
-/// The shape of a vertex–triangle pair relative to its vertex.
-#[inline]
-fn vt_shape(x: &[f64], idx: [usize; 4]) -> [[f64; 3]; 3] {
-    [
-        between(x, idx[1], idx[0]),
-        between(x, idx[2], idx[0]),
-        between(x, idx[3], idx[0]),
-    ]
-}
-
-/// The shape of an edge–edge pair relative to its first vertex.
-#[inline]
-fn ee_shape(x: &[f64], idx: [usize; 4]) -> [[f64; 3]; 3] {
-    [
-        between(x, idx[1], idx[0]),
-        between(x, idx[2], idx[0]),
-        between(x, idx[3], idx[0]),
-    ]
-}
-
-/// Everything `prune` reads; shared by the worker threads.
-struct Filter<'a> {
-    x: &'a [f64],
-    xp: &'a [f64],
-    disp: &'a [f64],
-    vbox: &'a [Aabb],
-    tri_box: &'a [Aabb],
-    edge_box: &'a [Aabb],
-    tris: &'a [[u32; 3]],
-    edges: &'a [[u32; 2]],
-    h: f64,
-    have_prev: bool,
-}
-
-impl Filter<'_> {
-    fn filter_vt(&self, [v, t]: [u32; 2], cache: &mut PairCache) -> (u8, Dist) {
-        if !self.tri_box[t as usize].overlaps(&self.vbox[v as usize]) {
-            return (0, NO_DIST);
-        }
-        let tv = self.tris[t as usize];
-        let idx = [v as usize, tv[0] as usize, tv[1] as usize, tv[2] as usize];
-        let exact = |x: &[f64]| {
-            let p = at(x, idx[0]);
-            norm(sub(
-                p,
-                closest_on_triangle(p, at(x, idx[1]), at(x, idx[2]), at(x, idx[3])).1,
-            ))
-        };
-        let h = self.h;
-        let slack = CACHE_SLACK * h;
-        let shape = vt_shape(self.x, idx);
-        // NaN bounds (non-finite states) take the exact path. `known` is a
-        // lower bound of the distance at the end (or the distance).
-        // The square-root-free test first: when it clears, `known` is only
-        // the threshold, and the exact bound is computed if that is not
-        // enough below.
-        let far_end = 2.0 * h + slack;
-        let fast = cache.clears_vt(&shape, far_end);
-        let (d_end, known) = if fast {
-            (f64::INFINITY, far_end)
-        } else {
-            let lower = cache.lower_vt(&shape);
-            if lower >= far_end {
-                (f64::INFINITY, lower)
-            } else {
-                let d = exact(self.x);
-                *cache = PairCache { d, rel: shape };
-                (d, d)
-            }
-        };
-        let (ccd, d_start) = if self.have_prev {
-            let delta = idx.iter().map(|&i| self.disp[i]).fold(0.0, f64::max);
-            let reach = 2.0 * delta + CCD_MARGIN * h;
-            // The distance at the start is at least the end's less 2δ.
-            let far = known - 2.0 * delta > reach + slack
-                || (fast && cache.lower_vt(&shape) - 2.0 * delta > reach + slack)
-                || cache.lower_vt(&vt_shape(self.xp, idx)) > reach + slack;
-            let d0 = if far { f64::NEG_INFINITY } else { exact(self.xp) };
-            (!far && d0 <= reach, d0)
-        } else {
-            (false, f64::NEG_INFINITY)
-        };
-        let flags = filter_flags(d_end < 2.0 * h, ccd, d_end >= inner_thickness(h));
-        (flags, [known, d_start])
-    }
-
-    fn filter_ee(&self, [e, f]: [u32; 2], cache: &mut PairCache) -> (u8, Dist) {
-        let mut eb = self.edge_box[e as usize];
-        eb.inflate(self.h);
-        if !eb.overlaps(&self.edge_box[f as usize]) {
-            return (0, NO_DIST);
-        }
-        let (ev, fv) = (self.edges[e as usize], self.edges[f as usize]);
-        let idx = [ev[0] as usize, ev[1] as usize, fv[0] as usize, fv[1] as usize];
-        let h = self.h;
-        let slack = CACHE_SLACK * h;
-        let shape = ee_shape(self.x, idx);
-        let far_end = 2.0 * h + slack;
-        let fast = cache.clears_ee(&shape, far_end);
-        let (d_end, known, clean) = if fast {
-            (f64::INFINITY, far_end, true)
-        } else {
-            let lower = cache.lower_ee(&shape);
-            if lower >= far_end {
-                (f64::INFINITY, lower, true)
-            } else {
-                // One closest-point query gives the distance and the contact.
-                let gap = segment_gap(self.x, idx);
-                let d = gap.d;
-                *cache = PairCache { d, rel: shape };
-                (d, d, gap.contact(inner_thickness(h), h).is_none())
-            }
-        };
-        let (ccd, d_start) = if self.have_prev {
-            let delta = idx.iter().map(|&i| self.disp[i]).fold(0.0, f64::max);
-            let reach = 2.0 * delta + CCD_MARGIN * h;
-            let far = known - 2.0 * delta > reach + slack
-                || (fast && cache.lower_ee(&shape) - 2.0 * delta > reach + slack)
-                || cache.lower_ee(&ee_shape(self.xp, idx)) > reach + slack;
-            let d0 = if far {
-                f64::NEG_INFINITY
-            } else {
-                segment_gap(self.xp, idx).d
-            };
-            (!far && d0 <= reach, d0)
-        } else {
-            (false, f64::NEG_INFINITY)
-        };
-        (filter_flags(d_end < 2.0 * h, ccd, clean), [known, d_start])
-    }
-}
-
-/// The filter's flags for a pair that passed the box test: kept if it is
-/// near at the end of the step or needs the continuous check, and, if kept,
-/// whether it needs that check and whether its end state is clear of the
-/// thickness (the sweeps' first proximity look).
-fn filter_flags(near: bool, ccd: bool, clean: bool) -> u8 {
-    let mut flags = BROAD;
-    if near || ccd {
-        flags |= KEEP;
-        if ccd {
-            flags |= CCD;
-        }
-        if clean {
-            flags |= CLEAN;
-        }
-    }
-    flags
-}
-
-/// A pair the box test dropped: nothing learnt.
-const NO_DIST: Dist = [f64::NEG_INFINITY; 2];
-
-/// `(flags[k], dist[k]) = verdict(pairs[k], &mut cache[k])` for every listed
-/// pair, in fixed chunks on the session's threads (each result depends on
-/// its pair alone, so the thread count cannot change it).
-fn run_chunks(
-    pairs: &[[u32; 2]],
-    cache: &mut [PairCache],
-    (flags, dist): (&mut Vec<u8>, &mut Vec<Dist>),
-    verdict: impl Fn([u32; 2], &mut PairCache) -> (u8, Dist) + Sync,
-) {
-    flags.clear();
-    flags.resize(pairs.len(), 0);
-    dist.clear();
-    dist.resize(pairs.len(), NO_DIST);
-    let chunk = |p: &[[u32; 2]], c: &mut [PairCache], f: &mut [u8], d: &mut [Dist]| {
-        for k in 0..p.len() {
-            (f[k], d[k]) = verdict(p[k], &mut c[k]);
-        }
-    };
-    if pairs.len() <= FILTER_CHUNK {
-        chunk(pairs, cache, flags, dist);
-    } else {
-        pairs
-            .par_chunks(FILTER_CHUNK)
-            .zip(cache.par_chunks_mut(FILTER_CHUNK))
-            .zip(
-                flags
-                    .par_chunks_mut(FILTER_CHUNK)
-                    .zip(dist.par_chunks_mut(FILTER_CHUNK)),
-            )
-            .for_each(|((p, c), (f, d))| chunk(p, c, f, d));
-    }
-}
-
-/// The kept pairs in list order, with their continuous-check marks,
-/// first-look stamps (1: `prune` saw them apart, 0: the sweeps must look)
-/// and distances; returns how many passed the box test.
-fn compact(
-    (list, flags, dist): (&[[u32; 2]], &[u8], &[Dist]),
-    kept: &mut Vec<[u32; 2]>,
-    ccd: &mut Vec<bool>,
-    seen: &mut Vec<u32>,
-    kept_dist: &mut Vec<Dist>,
-) -> usize {
-    kept.clear();
-    ccd.clear();
-    seen.clear();
-    kept_dist.clear();
-    let mut broad = 0;
-    for ((pair, &f), d) in list.iter().zip(flags).zip(dist) {
-        broad += usize::from(f & BROAD != 0);
-        if f & KEEP != 0 {
-            kept.push(*pair);
-            ccd.push(f & CCD != 0);
-            seen.push(u32::from(f & CLEAN != 0));
-            kept_dist.push(*d);
-        }
-    }
-    broad
-}
-
-/// Carries the caches of `keys` (the old list) over to the pairs of `list`
-/// (the rebuilt one; both sorted), new pairs starting empty, and makes
-/// `list` the keys.
-fn remap(
-    keys: &mut Vec<[u32; 2]>,
-    list: &[[u32; 2]],
-    cache: &mut Vec<PairCache>,
-    scratch: &mut Vec<PairCache>,
-) {
-    scratch.clear();
-    let mut j = 0;
-    for pair in list {
-        while j < keys.len() && keys[j] < *pair {
-            j += 1;
-        }
-        let kept = j < keys.len() && keys[j] == *pair && j < cache.len();
-        scratch.push(if kept { cache[j] } else { PairCache::NONE });
-    }
-    std::mem::swap(cache, scratch);
-    keys.clear();
-    keys.extend_from_slice(list);
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_square_root_free_test_clears_only_what_the_exact_bound_clears() {
-        // Caches at random distances and shapes, queried at shapes moved by
-        // random amounts around the threshold: `clears_*` implies `lower_*`
-        // reaches the threshold, and clears most of what it reaches.
-        let mut state = 0x1234_5678_9abc_def1u64;
-        let mut next = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
-        let t = 0.024;
-        let (mut cleared, mut reached) = ([0; 2], [0; 2]);
-        for _ in 0..20_000 {
-            let rel: [[f64; 3]; 3] = std::array::from_fn(|_| std::array::from_fn(|_| next() - 0.5));
-            let cache = PairCache {
-                d: t * (0.5 + 2.0 * next()),
-                rel,
-            };
-            let amp = t * next() * next();
-            let moved: [[f64; 3]; 3] =
-                std::array::from_fn(|j| std::array::from_fn(|c| rel[j][c] + amp * (next() - 0.5)));
-            for (k, (clears, lower)) in [
-                (cache.clears_vt(&moved, t), cache.lower_vt(&moved)),
-                (cache.clears_ee(&moved, t), cache.lower_ee(&moved)),
-            ]
-            .into_iter()
-            .enumerate()
-            {
-                if clears {
-                    assert!(lower >= t, "cleared at a bound {lower} below {t}");
-                    cleared[k] += 1;
-                }
-                reached[k] += usize::from(lower >= t);
-            }
-        }
-        for k in 0..2 {
-            assert!(
-                2 * cleared[k] > reached[k] && reached[k] > 1000,
-                "cleared {cleared:?} of {reached:?}"
-            );
-        }
-        // Unknown caches and NaN shapes clear nothing.
-        assert!(!PairCache::NONE.clears_vt(&[[0.0; 3]; 3], t));
-        assert!(!PairCache::NONE.clears_ee(&[[0.0; 3]; 3], t));
-        let nan = [[f64::NAN; 3]; 3];
-        let c = PairCache {
-            d: 1.0,
-            rel: [[0.0; 3]; 3],
-        };
-        assert!(!c.clears_vt(&nan, t) && !c.clears_ee(&nan, t));
     }
 }

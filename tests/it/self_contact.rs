@@ -183,3 +183,64 @@ fn after_the_impact_the_upper_sheet_no_longer_moves_into_the_pinned_one_for_ever
         }
     }
 }
+
+#[test]
+fn an_obstacle_pushing_one_layer_through_another_is_caught_before_the_next_step() {
+    // A fine sheet 1.5 mm under a coarse one (one cell, two triangles, its
+    // corners outside the obstacle's reach), both over the top of a sphere
+    // of radius 0.45 m whose contact thickness reaches to 0.5 m. The sphere
+    // pushes every vertex of the fine sheet out to 0.5 m, through the
+    // coarse sheet's flat face at 0.47 m; the self-collision puts them back
+    // under it, and the obstacle pass after it pushes them through again.
+    // That state must not become the next step's start: the robust pass
+    // runs again on it (`obstacle_rechecks`) and finds the crossings
+    // (`recheck_hits`); the exact triangle test runs after every step.
+    // Edge contact is off: the coarse sheet's face would be pushed out too.
+    let text = r#"{"name": "pressed", "mesh": {"kind": "grid", "size": [0.2, 0.2], "cells": [8, 8]},
+        "material": {"k": 10, "m": 0.01},
+        "integrator": {"scheme": "verlet", "dt": 1e-3},
+        "collision": {"thickness": 0.05, "edge_contact": false,
+            "self_collision": true, "self_thickness": 0.001,
+            "obstacles": [{"kind": "sphere", "center": [0, 0, 0], "radius": 0.45}]}}"#;
+    let mut sc = drape::scene::parse_str(text, "pressed", std::path::Path::new(".")).unwrap();
+    let n = sc.mesh.n_verts();
+    for i in 0..n {
+        sc.mesh.positions[3 * i] += 0.013;
+        sc.mesh.positions[3 * i + 1] += 0.021;
+        sc.mesh.positions[3 * i + 2] = 0.4685;
+    }
+    let mut upper = drape::sim::mesh::grid(0.3, 0.3, 1, 1, drape::sim::mesh::Plane::Xy).unwrap();
+    for i in 0..upper.n_verts() {
+        upper.positions[3 * i + 2] = 0.47;
+    }
+    sc.mesh.append(&upper);
+    let mut s = Session::new(sc);
+    let sphere_reach = |x: &[f64], i: usize| (0..3).map(|c| x[3 * i + c].powi(2)).sum::<f64>().sqrt();
+    // As built: every vertex of the fine sheet within the sphere's reach,
+    // none of the coarse sheet's, and the sheets apart.
+    assert!((0..n).all(|i| sphere_reach(&s.world.state.x, i) < 0.5));
+    assert!((n..s.world.n_verts()).all(|i| sphere_reach(&s.world.state.x, i) > 0.5));
+    assert_eq!(self_check(&s, 0.0).intersections, 0);
+    for step in 0..30 {
+        let rep = s.step_n(1);
+        assert!(rep.stable, "unstable at step {step}");
+        let (last, _) = s.collider.as_ref().unwrap().self_impact();
+        assert_eq!(last.unresolved, 0, "step {step}: crossings left: {last:?}");
+        let c = self_check(&s, 0.0);
+        assert_eq!(
+            c.intersections, 0,
+            "step {step}: the sheets intersect (first {:?}); robust pass {last:?}",
+            c.first
+        );
+    }
+    let (_, total) = s.collider.as_ref().unwrap().self_impact();
+    println!("pressed onto a sphere, 30 steps: robust pass {total:?}");
+    assert!(
+        total.obstacle_rechecks > 0,
+        "the obstacle pass never moved a vertex after the self-collision: {total:?}"
+    );
+    assert!(
+        total.recheck_hits > 0,
+        "no crossing after the obstacle pass: the case tests nothing: {total:?}"
+    );
+}
