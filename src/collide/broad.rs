@@ -11,8 +11,16 @@
 //! comparisons each). The list is rebuilt when some vertex leaves its
 //! reference box, which costs one `O(n)` containment check per step.
 
+use rayon::prelude::*;
+
 use super::hash::{Aabb, SpatialHash};
 use crate::sim::vec3::at;
+
+/// Vertices per chunk of the rebuild's hash queries, and buckets per chunk
+/// of its edge pairs. Fixed, so the chunks (and the list, concatenated in
+/// chunk order) do not depend on the thread count.
+const QUERY_CHUNK: usize = 64;
+const BUCKET_CHUNK: usize = 1024;
 
 /// Margin of the reference boxes, in units of the thickness h: at least
 /// `MIN_MARGIN`, more when the cloth moves fast (`SWEEP_FACTOR` times the
@@ -72,6 +80,10 @@ pub(crate) struct Candidates {
     /// Scratch of `sort_pairs`.
     counts: Vec<u32>,
     scratch: Vec<[u32; 2]>,
+    /// Per chunk of vertices (of buckets): its vertex–triangle (edge–edge)
+    /// pairs, concatenated into `vt` (`ee`).
+    vt_parts: Vec<Vec<[u32; 2]>>,
+    ee_parts: Vec<Vec<[u32; 2]>>,
     /// Rebuilds since the collider was made.
     pub(crate) rebuilds: u64,
 }
@@ -147,20 +159,34 @@ impl Candidates {
         // cells and each cell holds a few boxes.
         let cell = (extent / p.tris.len().max(1) as f64).max(1e-9);
         self.tri_hash.build(&self.tri_boxes, cell);
-        self.vt.clear();
-        let (vt, ref_box) = (&mut self.vt, &self.ref_box);
+        let (hash, ref_box) = (&self.tri_hash, &self.ref_box);
         // `verts` ascends, so the pairs come out grouped by vertex: only each
         // vertex's own few triangles need sorting.
-        for &v in p.verts {
-            let first = vt.len();
-            self.tri_hash.query(&ref_box[v as usize], |t| {
-                let tv = p.tris[t as usize];
-                if tv.contains(&v) || (fixed[v as usize] && tv.iter().all(|&u| fixed[u as usize])) {
-                    return;
-                }
-                vt.push([v, t]);
-            });
-            vt[first..].sort_unstable();
+        let query = |vs: &[u32], out: &mut Vec<[u32; 2]>| {
+            out.clear();
+            for &v in vs {
+                let first = out.len();
+                hash.query(&ref_box[v as usize], |t| {
+                    let tv = p.tris[t as usize];
+                    if tv.contains(&v) || (fixed[v as usize] && tv.iter().all(|&u| fixed[u as usize])) {
+                        return;
+                    }
+                    out.push([v, t]);
+                });
+                out[first..].sort_unstable();
+            }
+        };
+        let chunks = p.verts.len().div_ceil(QUERY_CHUNK);
+        if self.vt_parts.len() < chunks {
+            self.vt_parts.resize_with(chunks, Vec::new);
+        }
+        p.verts
+            .par_chunks(QUERY_CHUNK)
+            .zip(self.vt_parts[..chunks].par_iter_mut())
+            .for_each(|(vs, out)| query(vs, out));
+        self.vt.clear();
+        for part in &self.vt_parts[..chunks] {
+            self.vt.extend_from_slice(part);
         }
         self.edge_boxes.clear();
         for e in p.edges {
@@ -173,15 +199,36 @@ impl Candidates {
             self.edge_boxes.push(b);
         }
         self.edge_hash.build(&self.edge_boxes, cell);
+        let keep = |k: u32, f: u32| {
+            let (e, g) = (p.edges[k as usize], p.edges[f as usize]);
+            !(g.contains(&e[0]) || g.contains(&e[1]) || e.iter().chain(&g).all(|&u| fixed[u as usize]))
+        };
         self.ee.clear();
         let ee = &mut self.ee;
-        self.edge_hash.self_pairs(|k, f| {
-            let (e, g) = (p.edges[k as usize], p.edges[f as usize]);
-            if g.contains(&e[0]) || g.contains(&e[1]) || e.iter().chain(&g).all(|&u| fixed[u as usize]) {
-                return;
+        self.edge_hash.big_pairs(|k, f| {
+            if keep(k, f) {
+                ee.push([k, f]);
             }
-            ee.push([k, f]);
         });
+        let hash = &self.edge_hash;
+        let chunks = hash.buckets().div_ceil(BUCKET_CHUNK);
+        if self.ee_parts.len() < chunks {
+            self.ee_parts.resize_with(chunks, Vec::new);
+        }
+        self.ee_parts[..chunks]
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(c, out)| {
+                out.clear();
+                hash.bucket_pairs(c * BUCKET_CHUNK..(c + 1) * BUCKET_CHUNK, |k, f| {
+                    if keep(k, f) {
+                        out.push([k, f]);
+                    }
+                });
+            });
+        for part in &self.ee_parts[..chunks] {
+            self.ee.extend_from_slice(part);
+        }
         // A fixed order, whatever order the hash reported them in: the
         // Gauss–Seidel sweeps visit pairs in list order.
         debug_assert!(self.vt.windows(2).all(|w| w[0] <= w[1]));

@@ -235,6 +235,17 @@ impl SpatialHash {
     /// corner of their intersection, plus the oversized boxes against all.
     /// About half the work of querying every box against the others.
     pub fn self_pairs(&self, mut f: impl FnMut(u32, u32)) {
+        self.big_pairs(&mut f);
+        self.bucket_pairs(0..self.buckets(), f);
+    }
+
+    /// Buckets of the table (`bucket_pairs` splits them into ranges).
+    pub fn buckets(&self) -> usize {
+        self.start.len().saturating_sub(1)
+    }
+
+    /// The oversized boxes' part of `self_pairs`: each against every box.
+    pub fn big_pairs(&self, mut f: impl FnMut(u32, u32)) {
         for (k, &i) in self.big.iter().enumerate() {
             let bi = &self.boxes[i as usize];
             for &j in &self.big[k + 1..] {
@@ -248,7 +259,14 @@ impl SpatialHash {
                 }
             }
         }
-        for bucket in 0..self.start.len().saturating_sub(1) {
+    }
+
+    /// The hashed boxes' part of `self_pairs` within the buckets `range`:
+    /// disjoint ranges report disjoint sets of pairs, and all of them
+    /// together with `big_pairs` every pair once (so the ranges can run on
+    /// different threads).
+    pub fn bucket_pairs(&self, range: std::ops::Range<usize>, mut f: impl FnMut(u32, u32)) {
+        for bucket in range.start..range.end.min(self.buckets()) {
             let (lo, hi) = (self.start[bucket] as usize, self.start[bucket + 1] as usize);
             for a in lo..hi {
                 let (ca, ba, ia) = (self.entry_cell[a], &self.entry_box[a], self.entries[a]);

@@ -1049,8 +1049,10 @@ fn the_kept_candidate_list_gives_the_same_bits_as_rebuilding_every_step() {
 #[test]
 fn self_collision_gives_the_same_bits_on_one_and_two_threads() {
     // The narrow-phase filter runs on the session's threads in fixed chunks
-    // of the candidate list; every pair's verdict depends on that pair
-    // alone, so one and two threads must give the same run, bit for bit.
+    // of the candidate list, and the list's rebuilds run their hash queries
+    // in fixed chunks of vertices and buckets; every pair's verdict depends
+    // on that pair alone and the chunks are joined in order, so one and two
+    // threads must give the same run, bit for bit.
     let run = |threads: usize| {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
@@ -1067,12 +1069,25 @@ fn self_collision_gives_the_same_bits_on_one_and_two_threads() {
                 let ((vt, ee), _) = c.last_candidates();
                 widest = widest.max(vt.max(ee));
             }
-            (s.world.state.x.clone(), s.world.state.w.clone(), contacts, widest)
+            let rebuilds = s.collider.as_ref().unwrap().self_rebuilds();
+            (
+                s.world.state.x.clone(),
+                s.world.state.w.clone(),
+                contacts,
+                widest,
+                rebuilds,
+            )
         })
     };
-    let (x1, w1, c1, widest) = run(1);
-    let (x2, w2, c2, _) = run(2);
-    println!("fold 0.5 s: {c1} self-contacts, up to {widest} pairs through the box test in one list");
+    let (x1, w1, c1, widest, rebuilds) = run(1);
+    let (x2, w2, c2, _, _) = run(2);
+    println!(
+        "fold 0.5 s: {c1} self-contacts, up to {widest} pairs through the box test in one list, \
+         list built {rebuilds} times"
+    );
+    // The list was rebuilt during the run (not only at the first step), on
+    // 625 vertices: many chunks of the rebuild's queries.
+    assert!(rebuilds > 5, "the list was built only {rebuilds} times");
     assert!(c1 > 0, "no self-contact: the comparison tests nothing");
     // More pairs than one chunk of the filter (512) pass the box test, so
     // the list was split over the threads.
