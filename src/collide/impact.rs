@@ -35,6 +35,10 @@
 //!    a crossing state is never kept as the next step's reference unless a
 //!    prescribed (moving pinned) vertex drives it, which is counted as
 //!    `unresolved`.
+//! 4. **After the obstacles.** The obstacle pass that follows the
+//!    self-collision can push one layer through another; when it moved a
+//!    vertex, the pairs with a moved vertex are checked again over the step
+//!    and, if one crosses, steps 1–3 run again on that state (`recheck`).
 //!
 //! Why a zone moved rigidly cannot cross itself: the step's motion of its
 //! vertices is linear in time, x(t) = c(t) + ((1 − t) I + t R) r, an affine
@@ -259,16 +263,85 @@ impl ImpactZones {
     /// `sweeps.shift` must include the obstacle pass's moves; the shortcut
     /// from the sweeps' knowledge is only taken when the first run took it
     /// (otherwise the re-query or the zones moved vertices the `shift` does
-    /// not account for). Counts into the same `last` and `total`.
+    /// not account for). Before that, when the first run left nothing
+    /// crossing, only the pairs with a vertex the obstacle pass `moved` are
+    /// checked: the others move as they did when the first run found the
+    /// step free of crossings. Counts into the same `last` and `total`.
     pub(super) fn recheck(
         &mut self,
         world: &mut World,
         list: &mut Candidates,
         cloth: Cloth,
-        have_prev: bool,
-        sweeps: Sweeps,
+        (have_prev, sweeps): (bool, Sweeps),
+        moved: &[bool],
     ) -> usize {
+        if self.enabled
+            && have_prev
+            && self.requery_passes > 0
+            && self.last.unresolved == 0
+            && moved.len() == world.n_verts()
+            && cloth.x_prev.len() == world.state.x.len()
+            && ((self.shortcut && nothing_crosses(world, &cloth, &sweeps))
+                || self.moved_pairs_clear(world, list, &cloth, moved))
+        {
+            // What a first re-query pass would find: nothing.
+            let delta = ImpactStats {
+                requery_passes: 1,
+                obstacle_rechecks: 1,
+                ..ImpactStats::default()
+            };
+            self.last.add(&delta);
+            self.total.add(&delta);
+            return 0;
+        }
+        self.shortcut = false;
         self.run(world, list, cloth, have_prev, sweeps, true)
+    }
+
+    /// Whether no pair of the list with a `moved` vertex crosses over the
+    /// step (the list made to cover the current swept boxes first, as
+    /// `gather` does).
+    fn moved_pairs_clear(
+        &mut self,
+        world: &World,
+        list: &mut Candidates,
+        cloth: &Cloth,
+        moved: &[bool],
+    ) -> bool {
+        let (x, xp) = (&world.state.x, cloth.x_prev);
+        swept_boxes(x, xp, &mut self.vbox);
+        let prims = Prims {
+            tris: cloth.tris,
+            edges: cloth.edges,
+            verts: cloth.verts,
+            fixed: &world.topo.is_fixed,
+            reach: cloth.h,
+        };
+        list.ensure(prims, &self.vbox, x, xp, cloth.h);
+        let eps = 1e-3 * cloth.h;
+        let pair = |i: u32| [at(xp, i as usize), at(x, i as usize)];
+        let crosses = |idx: [u32; 4], split: usize| {
+            if !idx.iter().any(|&i| moved[i as usize])
+                || !swept_boxes_meet(&idx[..split], &idx[split..], xp, x, eps)
+            {
+                return false;
+            }
+            let p = idx.map(pair);
+            if split == 1 {
+                ccd_vertex_triangle(p[0], p[1], p[2], p[3], eps).is_some()
+            } else {
+                ccd_edge_edge(p[0], p[1], p[2], p[3], eps).is_some()
+            }
+        };
+        let vt_clear = !list.vt.iter().any(|&[v, t]| {
+            let tv = cloth.tris[t as usize];
+            crosses([v, tv[0], tv[1], tv[2]], 1)
+        });
+        vt_clear
+            && !list.ee.iter().any(|&[e, f]| {
+                let (e, f) = (cloth.edges[e as usize], cloth.edges[f as usize]);
+                crosses([e[0], e[1], f[0], f[1]], 2)
+            })
     }
 
     fn run(
@@ -284,9 +357,8 @@ impl ImpactZones {
             return 0;
         }
         let before = self.last;
-        let shortcut = !recheck || self.shortcut;
         self.found = 0;
-        let changes = self.passes(world, list, &cloth, &sweeps, shortcut);
+        let changes = self.passes(world, list, &cloth, &sweeps, !recheck);
         if recheck {
             self.last.obstacle_rechecks += 1;
             self.last.recheck_hits += self.found;

@@ -102,8 +102,10 @@ pub(crate) struct SelfCollider {
     shift: Vec<f64>,
     /// Whether this step's `apply` had the previous step's positions.
     have_prev: bool,
-    /// Positions before the obstacle pass after the self-collision.
+    /// Positions before the obstacle pass after the self-collision, and
+    /// per vertex whether that pass moved it.
     x_mid: Vec<f64>,
+    moved: Vec<bool>,
     /// The active set of the sweeps: `clock` counts corrections within one
     /// `apply`, `touched[v]` is the clock of the last correction that moved
     /// vertex v, and `*_seen[k]` the clock at which pair k was last looked
@@ -167,6 +169,7 @@ impl SelfCollider {
             shift: Vec::new(),
             have_prev: false,
             x_mid: Vec::new(),
+            moved: Vec::new(),
             clock: 1,
             touched: Vec::new(),
             vt_seen: Vec::new(),
@@ -581,16 +584,19 @@ impl SelfCollider {
         if self.x_mid.len() != x.len() || self.shift.len() != world.n_verts() {
             return 0;
         }
-        let mut moved = false;
+        let mut any = false;
+        self.moved.clear();
         for (i, s) in self.shift.iter_mut().enumerate() {
             let d = norm(sub(at(x, i), at(&self.x_mid, i)));
             // NaN counts as moved (and makes `shift` say so).
-            if d != 0.0 {
+            let m = d != 0.0;
+            if m {
                 *s += d;
-                moved = true;
+                any = true;
             }
+            self.moved.push(m);
         }
-        if !moved {
+        if !any {
             return 0;
         }
         self.robust(world, true)
@@ -618,7 +624,7 @@ impl SelfCollider {
         let have_prev = self.have_prev;
         if recheck {
             self.impact
-                .recheck(world, &mut self.list, cloth, have_prev, sweeps)
+                .recheck(world, &mut self.list, cloth, (have_prev, sweeps), &self.moved)
         } else {
             self.impact
                 .settle(world, &mut self.list, cloth, have_prev, sweeps)
