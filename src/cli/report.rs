@@ -197,6 +197,10 @@ struct CollisionReport {
     zones_reverted: u64,
     zone_vertices: u64,
     unresolved: u64,
+    /// Steps whose second obstacle pass moved a vertex, so the robust pass
+    /// checked the moved state again, and the crossings that check found.
+    obstacle_rechecks: u64,
+    recheck_hits: u64,
     /// Candidate pairs of the last step: [vertex–triangle, edge–edge] from
     /// the kept list, and after the distance filter.
     candidates_last: [usize; 2],
@@ -228,6 +232,8 @@ impl CollisionReport {
             zones_reverted: imp.zones_reverted,
             zone_vertices: imp.zone_vertices,
             unresolved: imp.unresolved,
+            obstacle_rechecks: imp.obstacle_rechecks,
+            recheck_hits: imp.recheck_hits,
             candidates_last: [vt, ee],
             candidates_kept_last: [vt_k, ee_k],
             self_wall_s: t.self_wall_s,

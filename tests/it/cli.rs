@@ -129,6 +129,10 @@ fn run_json_reports_what_the_collision_stage_did() {
     );
     assert!(n("self_rebuilds") >= 1.0, "the candidate list was built: {c}");
     assert_eq!(n("unresolved"), 0.0, "no crossing left: {c}");
+    assert!(
+        n("recheck_hits") <= n("obstacle_rechecks"),
+        "hits come from rechecks: {c}"
+    );
     let (obs, own, wall) = (
         n("obstacle_wall_s"),
         n("self_wall_s"),
