@@ -54,7 +54,7 @@
 
 use super::broad::{Candidates, Prims, swept_boxes};
 use super::hash::Aabb;
-use super::narrow::{BOUND_SLACK, Dist, cannot_cross, ccd_edge_edge, ccd_vertex_triangle, resolve_pair};
+use super::narrow::{BOUND_SLACK, Dist, Hit, cannot_cross, ccd_edge_edge, ccd_vertex_triangle, resolve_pair};
 use crate::sim::World;
 use crate::sim::vec3::{add, at, cross, dot, norm, scale, sub};
 
@@ -319,19 +319,8 @@ impl ImpactZones {
         };
         list.ensure(prims, &self.vbox, x, xp, cloth.h);
         let eps = 1e-3 * cloth.h;
-        let pair = |i: u32| [at(xp, i as usize), at(x, i as usize)];
         let crosses = |idx: [u32; 4], split: usize| {
-            if !idx.iter().any(|&i| moved[i as usize])
-                || !swept_boxes_meet(&idx[..split], &idx[split..], xp, x, eps)
-            {
-                return false;
-            }
-            let p = idx.map(pair);
-            if split == 1 {
-                ccd_vertex_triangle(p[0], p[1], p[2], p[3], eps).is_some()
-            } else {
-                ccd_edge_edge(p[0], p[1], p[2], p[3], eps).is_some()
-            }
+            idx.iter().any(|&i| moved[i as usize]) && step_crossing(idx, split, xp, x, eps).is_some()
         };
         let vt_clear = !list.vt.iter().any(|&[v, t]| {
             let tv = cloth.tris[t as usize];
@@ -517,22 +506,10 @@ impl ImpactZones {
     ) -> (usize, usize) {
         let (h, mu) = (cloth.h, cloth.mu);
         let eps = 1e-3 * h;
-        if !idx.iter().any(|&i| self.dirty[i as usize])
-            || !swept_boxes_meet(&idx[..split], &idx[split..], cloth.x_prev, &world.state.x, eps)
-        {
+        if !idx.iter().any(|&i| self.dirty[i as usize]) {
             return (0, 0);
         }
-        let hit = {
-            let (x, xp) = (&world.state.x, cloth.x_prev);
-            let pair = |i: u32| [at(xp, i as usize), at(x, i as usize)];
-            let p = idx.map(pair);
-            if split == 1 {
-                ccd_vertex_triangle(p[0], p[1], p[2], p[3], eps)
-            } else {
-                ccd_edge_edge(p[0], p[1], p[2], p[3], eps)
-            }
-        };
-        let Some(hit) = hit else {
+        let Some(hit) = step_crossing(idx, split, cloth.x_prev, &world.state.x, eps) else {
             return (0, 0);
         };
         if !resolve {
@@ -719,19 +696,9 @@ fn nothing_crosses(world: &World, cloth: &Cloth, sweeps: &Sweeps) -> bool {
     let (h, eps) = (cloth.h, 1e-3 * cloth.h);
     let threshold = eps + BOUND_SLACK * h;
     let (x, xp) = (&world.state.x, cloth.x_prev);
-    let pair = |i: u32| [at(xp, i as usize), at(x, i as usize)];
     let crosses = |idx: [u32; 4], split: usize, d: Dist| {
-        if cannot_cross(d, sweeps.disp, sweeps.shift, idx.map(|i| i as usize), threshold)
-            || !swept_boxes_meet(&idx[..split], &idx[split..], xp, x, eps)
-        {
-            return false;
-        }
-        let p = idx.map(pair);
-        if split == 1 {
-            ccd_vertex_triangle(p[0], p[1], p[2], p[3], eps).is_some()
-        } else {
-            ccd_edge_edge(p[0], p[1], p[2], p[3], eps).is_some()
-        }
+        !cannot_cross(d, sweeps.disp, sweeps.shift, idx.map(|i| i as usize), threshold)
+            && step_crossing(idx, split, xp, x, eps).is_some()
     };
     let (vt, vt_ccd, vt_d) = sweeps.vt;
     for k in 0..vt.len() {
@@ -755,6 +722,21 @@ fn nothing_crosses(world: &World, cloth: &Cloth, sweeps: &Sweeps) -> bool {
 /// Whether the boxes swept by primitives a and b (vertex ids; start
 /// `x_prev`, end `x`) come within `eps` of each other: a pair whose boxes do
 /// not cannot touch during the step, so the exact check is skipped.
+/// The crossing of pair `idx` over the step (x_prev to x), if any: the
+/// swept-box test, then the continuous check (vertex–triangle when `split`
+/// is 1, edge–edge when it is 2).
+fn step_crossing(idx: [u32; 4], split: usize, x_prev: &[f64], x: &[f64], eps: f64) -> Option<Hit> {
+    if !swept_boxes_meet(&idx[..split], &idx[split..], x_prev, x, eps) {
+        return None;
+    }
+    let p = idx.map(|i| [at(x_prev, i as usize), at(x, i as usize)]);
+    if split == 1 {
+        ccd_vertex_triangle(p[0], p[1], p[2], p[3], eps)
+    } else {
+        ccd_edge_edge(p[0], p[1], p[2], p[3], eps)
+    }
+}
+
 fn swept_boxes_meet(a: &[u32], b: &[u32], x_prev: &[f64], x: &[f64], eps: f64) -> bool {
     let sweep = |ids: &[u32], c: usize| {
         ids.iter()
