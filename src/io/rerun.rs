@@ -15,6 +15,8 @@
 //! | `/params/{k,m,kappa,dt}` | `Scalars` (N/m, kg, damping, s) | first frame, and whenever they change |
 //! | `/flow/speed_slice` | `Points3D`: cell centres of the fluid's mid-y slice coloured by speed (blue 0 → red at the slice's top speed, as the live server's `flow_slice`) | every output frame (scenes with a fluid) |
 //! | `/parachute/{projected_area,drag,payload_airspeed,line_tension_mean}` | `Scalars` (m², N, m/s, N) | every output frame (fluid or canopy scenes) |
+//! | `/collision/{obstacle_contacts,edge_contacts,face_contacts,obstacle_wall_s}` | `Scalars`: what the collision stage did over the steps since the previous output frame (contacts; wall time, s) | every output frame (scenes with a collision block) |
+//! | `/collision/{self_contacts,ccd_hits,requery_hits,zones,self_wall_s}` | `Scalars`, the same for the self-collision | every output frame (scenes with self-collision) |
 //!
 //! Timelines: `step` (sequence: steps since t = 0) and `sim_time` (duration,
 //! simulated seconds).
@@ -56,6 +58,7 @@ use rerun::{EntityPath, EntityPathPart, RecordingStream};
 mod live;
 pub use live::{CONNECT_WAIT, FINISH_WAIT, LiveReport, LiveState, LiveStatus, LiveStream, LiveTarget};
 
+use crate::collide::{CollisionTotals, ImpactStats};
 use crate::run::frame::Frame;
 use crate::run::session::Session;
 use crate::run::sink::{FrameSink, SinkError};
@@ -92,6 +95,45 @@ struct FrameMsg {
     flow: Option<FlowSlice>,
     /// Parachute measurements (area, drag, payload airspeed, line tension).
     chute: Option<[f64; 4]>,
+    /// `/collision/*` scalars: the collision stage over the frame's steps.
+    collision: Vec<(&'static str, f64)>,
+}
+
+/// The collision stage's monotone counters (`Collider::totals` and the
+/// self-collision's robust pass) at one output frame.
+type CollisionCounters = (CollisionTotals, ImpactStats);
+
+/// The `/collision/*` scalars of a frame: what the stage did since `last`
+/// (the previous frame's counters; the first frame of a recording logs
+/// zeros, so a recording started mid-run does not book the run so far),
+/// and the counters now. Empty for scenes without a collision stage.
+fn collision_scalars(
+    session: &Session,
+    last: Option<CollisionCounters>,
+) -> (Vec<(&'static str, f64)>, Option<CollisionCounters>) {
+    let Some(c) = &session.collider else {
+        return (Vec::new(), None);
+    };
+    let now = (c.totals, c.self_impact().1);
+    let (t, i) = (&now.0, &now.1);
+    let (bt, bi) = last.unwrap_or(now);
+    let d = |a: u64, b: u64| a.saturating_sub(b) as f64;
+    let mut v = vec![
+        ("/collision/obstacle_contacts", d(t.obstacle_contacts, bt.obstacle_contacts)),
+        ("/collision/edge_contacts", d(t.edge_contacts, bt.edge_contacts)),
+        ("/collision/face_contacts", d(t.face_contacts, bt.face_contacts)),
+        ("/collision/obstacle_wall_s", (t.obstacle_wall_s - bt.obstacle_wall_s).max(0.0)),
+    ];
+    if c.self_collision() {
+        v.extend([
+            ("/collision/self_contacts", d(t.self_contacts, bt.self_contacts)),
+            ("/collision/ccd_hits", d(t.ccd_hits, bt.ccd_hits)),
+            ("/collision/requery_hits", d(i.requery_hits, bi.requery_hits)),
+            ("/collision/zones", d(i.zones, bi.zones)),
+            ("/collision/self_wall_s", (t.self_wall_s - bt.self_wall_s).max(0.0)),
+        ]);
+    }
+    (v, Some(now))
 }
 
 /// Points (m) and RGB colours of a flow slice.
@@ -157,6 +199,9 @@ pub struct RerunSink {
     /// A parameter change that found the queue full; sent before the next frame.
     pending_params: Option<ParamsMsg>,
     dropped: u64,
+    /// The collision counters at the last frame (`/collision/*` logs the
+    /// difference).
+    last_collision: Option<CollisionCounters>,
 }
 
 impl RerunSink {
@@ -238,6 +283,7 @@ impl RerunSink {
             last_params: None,
             pending_params: None,
             dropped: 0,
+            last_collision: None,
         }
     }
 
@@ -331,6 +377,8 @@ impl FrameSink for RerunSink {
         if self.last_params != Some(params) {
             self.log_params(&params, frame.sim_time, frame.step);
         }
+        // A frame dropped below keeps the counters: the next one books them.
+        let (collision, counters) = collision_scalars(session, self.last_collision);
         let msg = FrameMsg {
             step: frame.step,
             sim_time: frame.sim_time,
@@ -347,10 +395,14 @@ impl FrameSink for RerunSink {
             chute: session
                 .chute_diag()
                 .map(|d| [d.projected_area, d.drag, d.payload_airspeed, d.line_tension_mean]),
+            collision,
         };
         let tx = self.tx.as_ref().expect("checked above");
         match tx.try_send(Msg::Frame(msg)) {
-            Ok(()) => Ok(()),
+            Ok(()) => {
+                self.last_collision = counters;
+                Ok(())
+            }
             Err(TrySendError::Full(_)) => {
                 self.dropped += 1;
                 if let Some(link) = &self.live {
@@ -569,6 +621,9 @@ impl Writer {
             ] {
                 self.rec.log(name, &rerun::Scalars::single(v))?;
             }
+        }
+        for &(name, v) in &f.collision {
+            self.rec.log(name, &rerun::Scalars::single(v))?;
         }
         for (paths, d) in self.probe_paths.iter().zip(&f.probes) {
             for (path, v) in paths.iter().zip(d) {

@@ -14,6 +14,7 @@ use tokio::sync::oneshot;
 
 use crate::run::session::Session;
 use crate::scene::StepPolicy;
+use crate::serve::stage_meter::{CollisionStats, StageMeter, StepSplit};
 use crate::sim::{Diagnostics, ParamError, Params, ParamsUpdate};
 
 /// Where a command's answer goes. A caller that stopped waiting (a cancelled
@@ -315,6 +316,12 @@ pub struct Stats {
     pub record_error: Option<String>,
     /// Why the last recording stopped by itself (it reached its size cap).
     pub record_stopped: Option<String>,
+    /// The collision stage since the scene was loaded or reset, and its last
+    /// window (`None`: the scene has no collision stage).
+    pub collision: Option<CollisionStats>,
+    /// Where the step's wall time went over the last window (`None` until
+    /// one closed).
+    pub step_split: Option<StepSplit>,
 }
 
 /// The step the running scene takes now: its file's policy until a PATCH
@@ -363,6 +370,8 @@ impl Stats {
             recording: None,
             record_error: None,
             record_stopped: None,
+            collision: StageMeter::new(session).collision(session),
+            step_split: None,
         }
     }
 }

@@ -20,6 +20,7 @@ use crate::serve::command::{Command, NewScene, ParamsReply, SceneReply};
 use crate::serve::errors::{ApiError, ApiJson};
 use crate::serve::names::{check_name, file_name};
 use crate::serve::sim_thread::{Pacing, Stats};
+use crate::serve::stage_meter::{CollisionStats, StepSplit};
 use crate::serve::{AppState, Inner, MAX_MANUAL_STEPS};
 use crate::sim::ParamsUpdate;
 use crate::sim::integrate::Scheme;
@@ -442,5 +443,79 @@ pub(super) fn stats_json(inner: &Inner, s: &Stats) -> Value {
         "record_error": s.record_error,
         "record_stopped": s.record_stopped,
         "rerun_live": crate::serve::recordings::live_json(inner),
+        "collision": s.collision.as_ref().map(collision_json),
+        "step_split": s.step_split.as_ref().map(step_split_json),
+    })
+}
+
+/// `collision` of the stats: the stage's counters since the scene was
+/// loaded or reset (the names of `drape run --json`'s `collision` block) and
+/// `recent`, the last ≈ 1 s window (null until one closed).
+fn collision_json(c: &CollisionStats) -> Value {
+    let t = &c.totals.collision;
+    let i = &c.totals.impact;
+    let ((vt, ee), (vt_k, ee_k)) = c.candidates_last;
+    json!({
+        "obstacles": c.obstacles,
+        "self_collision": c.self_collision,
+        "edge_contact": c.edge_contact,
+        "steps": t.applies,
+        "contacts": c.totals.contacts(),
+        "obstacle_contacts": t.obstacle_contacts,
+        "edge_contacts": t.edge_contacts,
+        "face_contacts": t.face_contacts,
+        "obstacle_sweeps": t.obstacle_sweeps,
+        "obstacle_repasses": t.obstacle_repasses,
+        "obstacle_wall_s": t.obstacle_wall_s,
+        "self_contacts": t.self_contacts,
+        "ccd_hits": t.ccd_hits,
+        "self_rebuilds": c.totals.self_rebuilds,
+        "requery_passes": i.requery_passes,
+        "requery_hits": i.requery_hits,
+        "zone_rounds": i.zone_rounds,
+        "zones": i.zones,
+        "zones_reverted": i.zones_reverted,
+        "zone_vertices": i.zone_vertices,
+        "unresolved": i.unresolved,
+        "obstacle_rechecks": i.obstacle_rechecks,
+        "recheck_hits": i.recheck_hits,
+        "candidates_last": [vt, ee],
+        "candidates_kept_last": [vt_k, ee_k],
+        "self_wall_s": t.self_wall_s,
+        "recent": c.recent.as_ref().map(|w| {
+            let d = &w.delta.collision;
+            json!({
+                "window_s": w.window_s,
+                "steps": w.steps,
+                "contacts_per_step": w.per_step(w.delta.contacts()),
+                "obstacle_contacts_per_step": w.per_step(d.obstacle_contacts),
+                "self_contacts_per_step": w.per_step(d.self_contacts),
+                "ccd_hits_per_step": w.per_step(d.ccd_hits),
+                "share": w.obstacle_share() + w.self_share(),
+                "obstacle_share": w.obstacle_share(),
+                "self_share": w.self_share(),
+            })
+        }),
+    })
+}
+
+/// `step_split` of the stats: over the last ≈ 1 s window, the share of the
+/// wall time the sim thread spent stepping, and the shares of that step
+/// time in each stage (null for stages the scene does not run); the fabric
+/// step (springs, integrator, guard) is the rest.
+fn step_split_json(s: &StepSplit) -> Value {
+    let w = &s.window;
+    let share = |on: bool, v: f64| if on { json!(v) } else { Value::Null };
+    let staged = w.obstacle_share() + w.self_share() + w.fluid_share();
+    json!({
+        "window_s": w.window_s,
+        "steps": w.steps,
+        "step_wall_s": w.step_wall_s,
+        "stepping_share": w.stepping_share(),
+        "collision_share": share(s.collision, w.obstacle_share() + w.self_share()),
+        "obstacle_share": share(s.collision, w.obstacle_share()),
+        "self_share": share(s.self_collision, w.self_share()),
+        "fluid_share": share(s.fluid, w.fluid_share()),
+        "fabric_share": (1.0 - staged).max(0.0),
     })
 }

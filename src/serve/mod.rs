@@ -19,6 +19,7 @@ mod handlers;
 mod names;
 mod recordings;
 pub mod sim_thread;
+pub mod stage_meter;
 mod ws;
 
 pub use errors::ApiError;

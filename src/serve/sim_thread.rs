@@ -55,6 +55,7 @@ use crate::serve::command::{
     Command, Loaded, NewScene, ParamsReply, RecordTo, Reply, SceneInfo, SceneReply, SimClock,
 };
 pub use crate::serve::command::{Pacing, RunnerGone, SimError, Stats};
+use crate::serve::stage_meter::StageMeter;
 use crate::sim::{Diagnostics, ParamError, ParamsUpdate};
 
 /// Publications per wall second in [`Pacing::Fast`], and the cap in
@@ -175,6 +176,7 @@ impl Runner {
                 // stream, later) ever has to cross threads.
                 let now = Instant::now();
                 let meter = RateMeter::new(now, &session);
+                let stages = StageMeter::new(&session);
                 let mut sim = Sim {
                     session,
                     info,
@@ -199,6 +201,7 @@ impl Runner {
                     late_max: 0.0,
                     late_max_window: 0.0,
                     meter,
+                    stages,
                     steps_per_second: 0.0,
                     real_time_factor: 0.0,
                     keeping_real_time: true,
@@ -379,6 +382,8 @@ struct Sim {
     late_max: f64,
     late_max_window: f64,
     meter: RateMeter,
+    /// The stages' counters and their last ≈ 1 s (`stats.collision`).
+    stages: StageMeter,
     steps_per_second: f64,
     real_time_factor: f64,
     keeping_real_time: bool,
@@ -595,6 +600,7 @@ impl Sim {
         let n = fit.min(wanted).min(per.saturating_sub(self.since_output).max(1));
         let t = Instant::now();
         let rep = self.session.step_n(n);
+        self.stages.stepped(rep.steps, t.elapsed());
         self.since_output += rep.steps;
         let mut good = rep.stable;
         if good && self.since_output >= per {
@@ -663,6 +669,7 @@ impl Sim {
     }
 
     fn measure(&mut self, now: Instant) {
+        self.stages.tick(now, &self.session);
         let el = now.duration_since(self.meter.since).as_secs_f64();
         if el >= RATE_WINDOW_S {
             let st = &self.session.world.state;
@@ -784,6 +791,8 @@ impl Sim {
             recording: self.recording_path(),
             record_error: self.record_error.clone(),
             record_stopped: self.record_stopped.clone(),
+            collision: self.stages.collision(&self.session),
+            step_split: self.stages.split(&self.session),
         };
         self.stats_tx.send_replace(s);
     }
@@ -816,7 +825,10 @@ impl Sim {
         if let Some(t) = self.session.world.trip {
             return Err(SimError::Unstable(t.to_string()));
         }
+        let t = Instant::now();
         let rep = self.session.step_n(n);
+        self.stages.stepped(rep.steps, t.elapsed());
+        self.stages.tick(Instant::now(), &self.session);
         self.session.world.check_and_snapshot();
         self.since_output = 0;
         if !self.session.world.stable {
@@ -829,6 +841,7 @@ impl Sim {
     /// Back to t = 0 with the current parameters; the guard is re-armed.
     fn reset(&mut self) {
         self.session.reset();
+        self.stages = StageMeter::new(&self.session);
         self.restart_clocks();
         self.publish_now();
     }
@@ -861,6 +874,7 @@ impl Sim {
         session.scene_gen = self.session.scene_gen.wrapping_add(1);
         self.session = session;
         self.info = info;
+        self.stages = StageMeter::new(&self.session);
         #[cfg(feature = "rerun")]
         if let Some(l) = &mut self.live {
             // A new recording in the viewer for the new scene.

@@ -1,0 +1,289 @@
+//! What the step's stages cost in the live server: the collision stage's
+//! counters since the scene was loaded or reset (`GET /api/stats` →
+//! `collision`), and a recent view over the last ≈ 1 s of stepping
+//! (`collision.recent` and `step_split`): contacts per step and the share of
+//! the step's wall time spent in obstacle contact, self-collision and the
+//! fluid, so a user sees why a scene runs below real time.
+//!
+//! The sim thread owns a [`StageMeter`]: it adds the wall time of every
+//! `Session::step_n` call ([`StageMeter::stepped`]) and, after each chunk,
+//! lets the meter close its window ([`StageMeter::tick`]). Everything read
+//! here is a monotone counter the core keeps anyway (`CollisionTotals`,
+//! `ImpactStats`, `CouplingTotals`), so the meter costs a few copies per
+//! chunk and nothing per step.
+
+use std::time::{Duration, Instant};
+
+use crate::collide::{CollisionTotals, ImpactStats};
+use crate::run::session::Session;
+
+/// Wall time over which the recent view is measured, s.
+pub const STAGE_WINDOW_S: f64 = 1.0;
+
+/// The monotone counters of a session's stages at one instant.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StageCounters {
+    pub collision: CollisionTotals,
+    /// The self-collision's robust pass, summed (zeros without it).
+    pub impact: ImpactStats,
+    pub self_rebuilds: u64,
+    /// Fluid steps and the wall time of the fluid and the exchange, s (zeros
+    /// without a fluid; the coupling zeroes them itself on a reset).
+    pub fluid_steps: u64,
+    pub fluid_wall_s: f64,
+}
+
+impl StageCounters {
+    pub fn of(session: &Session) -> Self {
+        let mut c = StageCounters::default();
+        if let Some(col) = &session.collider {
+            c.collision = col.totals;
+            c.impact = col.self_impact().1;
+            c.self_rebuilds = col.self_rebuilds();
+        }
+        if let Some(cp) = &session.coupling {
+            c.fluid_steps = cp.totals.fluid_steps;
+            c.fluid_wall_s = cp.totals.fluid_wall_s;
+        }
+        c
+    }
+
+    /// `self − base`, counter by counter (a counter that went down, e.g. the
+    /// coupling's after a reset, counts from zero).
+    pub fn since(&self, base: &StageCounters) -> StageCounters {
+        let u = |a: u64, b: u64| if a >= b { a - b } else { a };
+        let f = |a: f64, b: f64| if a >= b { a - b } else { a };
+        let (c, b) = (&self.collision, &base.collision);
+        let (i, j) = (&self.impact, &base.impact);
+        StageCounters {
+            collision: CollisionTotals {
+                applies: u(c.applies, b.applies),
+                obstacle_contacts: u(c.obstacle_contacts, b.obstacle_contacts),
+                edge_contacts: u(c.edge_contacts, b.edge_contacts),
+                face_contacts: u(c.face_contacts, b.face_contacts),
+                obstacle_sweeps: u(c.obstacle_sweeps, b.obstacle_sweeps),
+                self_contacts: u(c.self_contacts, b.self_contacts),
+                ccd_hits: u(c.ccd_hits, b.ccd_hits),
+                obstacle_repasses: u(c.obstacle_repasses, b.obstacle_repasses),
+                obstacle_wall_s: f(c.obstacle_wall_s, b.obstacle_wall_s),
+                self_wall_s: f(c.self_wall_s, b.self_wall_s),
+            },
+            impact: ImpactStats {
+                requery_passes: u(i.requery_passes, j.requery_passes),
+                requery_hits: u(i.requery_hits, j.requery_hits),
+                zone_rounds: u(i.zone_rounds, j.zone_rounds),
+                zones: u(i.zones, j.zones),
+                zones_reverted: u(i.zones_reverted, j.zones_reverted),
+                zone_vertices: u(i.zone_vertices, j.zone_vertices),
+                unresolved: u(i.unresolved, j.unresolved),
+                obstacle_rechecks: u(i.obstacle_rechecks, j.obstacle_rechecks),
+                recheck_hits: u(i.recheck_hits, j.recheck_hits),
+            },
+            self_rebuilds: u(self.self_rebuilds, base.self_rebuilds),
+            fluid_steps: u(self.fluid_steps, base.fluid_steps),
+            fluid_wall_s: f(self.fluid_wall_s, base.fluid_wall_s),
+        }
+    }
+
+    /// Contacts of every kind the collision stage resolved (obstacle
+    /// contacts, self-contacts and continuous-check crossings).
+    pub fn contacts(&self) -> u64 {
+        let c = &self.collision;
+        c.obstacle_contacts + c.self_contacts + c.ccd_hits
+    }
+}
+
+/// One closed window of the recent view.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StageWindow {
+    /// Wall time the window spanned, s.
+    pub window_s: f64,
+    /// Steps taken in it, and the wall time spent inside them, s.
+    pub steps: u64,
+    pub step_wall_s: f64,
+    /// What the stages did in it.
+    pub delta: StageCounters,
+}
+
+impl StageWindow {
+    /// Share of the window's wall time the sim thread spent stepping (the
+    /// rest: waiting for the next frame in real time, publishing, commands,
+    /// or a core taken by something else).
+    pub fn stepping_share(&self) -> f64 {
+        ratio(self.step_wall_s, self.window_s)
+    }
+
+    /// Shares of the step wall time: obstacle contact, self-collision, fluid
+    /// (and exchange); the fabric step is the rest.
+    pub fn obstacle_share(&self) -> f64 {
+        ratio(self.delta.collision.obstacle_wall_s, self.step_wall_s)
+    }
+
+    pub fn self_share(&self) -> f64 {
+        ratio(self.delta.collision.self_wall_s, self.step_wall_s)
+    }
+
+    pub fn fluid_share(&self) -> f64 {
+        ratio(self.delta.fluid_wall_s, self.step_wall_s)
+    }
+
+    /// Per step of the window.
+    pub fn per_step(&self, n: u64) -> f64 {
+        ratio(n as f64, self.steps as f64)
+    }
+}
+
+fn ratio(a: f64, b: f64) -> f64 {
+    if b > 0.0 { (a / b).max(0.0) } else { 0.0 }
+}
+
+/// The collision part of the stats: what the scene has and what its stage
+/// did since the scene was loaded or reset, and the last window.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CollisionStats {
+    pub obstacles: usize,
+    pub self_collision: bool,
+    pub edge_contact: bool,
+    pub totals: StageCounters,
+    /// Candidate pairs of the last step: ((vertex–triangle, edge–edge) from
+    /// the kept list, the same after the distance filter).
+    pub candidates_last: ((usize, usize), (usize, usize)),
+    pub recent: Option<StageWindow>,
+}
+
+/// Where the step's wall time went over the last window, for every scene.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepSplit {
+    pub window: StageWindow,
+    pub collision: bool,
+    pub self_collision: bool,
+    pub fluid: bool,
+}
+
+/// The sim thread's meter; see the module docs.
+#[derive(Debug, Clone)]
+pub struct StageMeter {
+    /// Counters at the last load or reset.
+    origin: StageCounters,
+    /// Counters and the instant at the start of the open window.
+    base: StageCounters,
+    since: Instant,
+    steps: u64,
+    step_wall: Duration,
+    last: Option<StageWindow>,
+}
+
+impl StageMeter {
+    /// A meter for a scene just loaded or reset: totals from now on, no
+    /// window yet.
+    pub fn new(session: &Session) -> Self {
+        let now = StageCounters::of(session);
+        Self {
+            origin: now,
+            base: now,
+            since: Instant::now(),
+            steps: 0,
+            step_wall: Duration::ZERO,
+            last: None,
+        }
+    }
+
+    /// `steps` steps took `wall` (one `Session::step_n` call).
+    pub fn stepped(&mut self, steps: u64, wall: Duration) {
+        self.steps += steps;
+        self.step_wall += wall;
+    }
+
+    /// Closes the open window once it spans [`STAGE_WINDOW_S`] and holds a
+    /// step (a paused scene keeps its last window).
+    pub fn tick(&mut self, now: Instant, session: &Session) {
+        let el = now.saturating_duration_since(self.since).as_secs_f64();
+        if el < STAGE_WINDOW_S {
+            return;
+        }
+        let counters = StageCounters::of(session);
+        if self.steps > 0 {
+            self.last = Some(StageWindow {
+                window_s: el,
+                steps: self.steps,
+                step_wall_s: self.step_wall.as_secs_f64(),
+                delta: counters.since(&self.base),
+            });
+        }
+        self.base = counters;
+        self.since = now;
+        self.steps = 0;
+        self.step_wall = Duration::ZERO;
+    }
+
+    /// The last closed window, if any.
+    pub fn window(&self) -> Option<StageWindow> {
+        self.last
+    }
+
+    /// `collision` of the stats: `None` when the scene has no collision stage.
+    pub fn collision(&self, session: &Session) -> Option<CollisionStats> {
+        let c = session.collider.as_ref()?;
+        Some(CollisionStats {
+            obstacles: c.spec.obstacles.len(),
+            self_collision: c.self_collision(),
+            edge_contact: c.spec.edge_contact,
+            totals: StageCounters::of(session).since(&self.origin),
+            candidates_last: c.last_candidates(),
+            recent: self.last,
+        })
+    }
+
+    /// `step_split` of the stats: `None` until a window closed.
+    pub fn split(&self, session: &Session) -> Option<StepSplit> {
+        let window = self.last?;
+        Some(StepSplit {
+            window,
+            collision: session.collider.is_some(),
+            self_collision: session.collider.as_ref().is_some_and(|c| c.self_collision()),
+            fluid: session.coupling.is_some(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn since_subtracts_and_restarts_counters_that_went_down() {
+        let mut a = StageCounters::default();
+        a.collision.applies = 10;
+        a.collision.obstacle_wall_s = 2.0;
+        a.fluid_steps = 3;
+        let mut b = a;
+        b.collision.applies = 25;
+        b.collision.obstacle_wall_s = 2.5;
+        // The coupling's totals were zeroed by a reset, then counted 1.
+        b.fluid_steps = 1;
+        let d = b.since(&a);
+        assert_eq!(d.collision.applies, 15);
+        assert!((d.collision.obstacle_wall_s - 0.5).abs() < 1e-12);
+        assert_eq!(d.fluid_steps, 1);
+    }
+
+    #[test]
+    fn window_shares_are_of_the_step_wall_time() {
+        let mut w = StageWindow {
+            window_s: 1.0,
+            steps: 100,
+            step_wall_s: 0.8,
+            ..Default::default()
+        };
+        w.delta.collision.obstacle_wall_s = 0.2;
+        w.delta.collision.self_wall_s = 0.4;
+        w.delta.collision.obstacle_contacts = 250;
+        assert!((w.stepping_share() - 0.8).abs() < 1e-12);
+        assert!((w.obstacle_share() - 0.25).abs() < 1e-12);
+        assert!((w.self_share() - 0.5).abs() < 1e-12);
+        assert_eq!(w.fluid_share(), 0.0);
+        assert!((w.per_step(w.delta.collision.obstacle_contacts) - 2.5).abs() < 1e-12);
+        let empty = StageWindow::default();
+        assert_eq!((empty.self_share(), empty.per_step(5)), (0.0, 0.0));
+    }
+}
