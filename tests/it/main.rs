@@ -20,5 +20,6 @@ mod physics;
 mod rerun;
 mod self_contact;
 mod server;
+mod serve_collision;
 mod step_policy;
 mod sweep;
