@@ -15,7 +15,8 @@ Prints one JSON object on stdout (used by tests/rerun.rs):
       "steps": {"/cloth": [0, 16, ...], ...},  # `step` of each row, sorted
       "cloth_vertex_counts": [1801, ...],      # vertex positions per /cloth row
       "cloth_normal_counts": [1801, ...],      # vertex normals per /cloth row
-      "cloth_triangles": 3456                  # static triangle indices
+      "cloth_triangles": 3456,                 # static triangle indices
+      "scalar_sums": {"/energy/total": 12.5, ...}  # Σ of each Scalars entity's values
     }
 
 Exit code 2 with one line on stderr when the file cannot be read.
@@ -59,6 +60,7 @@ def main() -> int:
     # (step, n_positions, n_normals) per /cloth row, sorted by step below.
     cloth: list[tuple[int, int, int]] = []
     cloth_triangles = None
+    scalar_sums: dict[str, float] = defaultdict(float)
     for ch in chunks:
         entity = ch.entity_path
         if entity.startswith("/__"):
@@ -75,6 +77,9 @@ def main() -> int:
         if "step" in names:
             step_col = batch.column("step").to_pylist()
             steps[entity].extend(step_col)
+        if "Scalars:scalars" in names:
+            for v in batch.column("Scalars:scalars").to_pylist():
+                scalar_sums[entity] += sum(v or [])
         if entity == "/cloth" and "step" in names:
             n_pos = (
                 list_lengths(batch.column("Mesh3D:vertex_positions"))
@@ -100,6 +105,7 @@ def main() -> int:
         "cloth_vertex_counts": [c[1] for c in cloth],
         "cloth_normal_counts": [c[2] for c in cloth],
         "cloth_triangles": cloth_triangles,
+        "scalar_sums": dict(sorted(scalar_sums.items())),
     }
     json.dump(out, sys.stdout)
     print()

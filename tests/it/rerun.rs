@@ -196,6 +196,70 @@ fn drum_recording_verifies_and_reads_back_frame_by_frame() {
     assert_eq!(back["cloth_triangles"], report["triangles"]);
 }
 
+/// The collision stage's counters per output frame (`/collision/*`): one
+/// row per frame, summing to the run's `collision` totals; the obstacle
+/// ones only for a scene without self-collision, none for the drum.
+#[test]
+fn collision_counters_are_recorded_per_frame_and_sum_to_the_run() {
+    let dir = scratch("collision");
+    let rrd = dir.join("fold.rrd");
+    // 150 steps: fold's bottom edge on the ground and the first self-contacts.
+    let report = drape_run(&repo().join("scenes/fold.json"), 150, &rrd);
+    verify(&rrd);
+    let back = read_back(&rrd);
+    let c = &report["collision"];
+    assert!(c["obstacle_contacts"].as_u64().unwrap() > 0, "{c}");
+    assert!(c["self_contacts"].as_u64().unwrap() > 0, "{c}");
+    let temporal = strings(&back["temporal_entities"]);
+    let sums = &back["scalar_sums"];
+    for (entity, key) in [
+        ("obstacle_contacts", "obstacle_contacts"),
+        ("edge_contacts", "edge_contacts"),
+        ("face_contacts", "face_contacts"),
+        ("self_contacts", "self_contacts"),
+        ("ccd_hits", "ccd_hits"),
+        ("requery_hits", "requery_hits"),
+        ("zones", "zones"),
+    ] {
+        let e = format!("/collision/{entity}");
+        assert!(temporal.contains(&e.as_str()), "{e} missing from {temporal:?}");
+        assert_eq!(back["rows"][&e], report["frames"], "rows of {e}");
+        assert_eq!(
+            sums[&e].as_f64(),
+            c[key].as_u64().map(|n| n as f64),
+            "Σ {e} over the frames against the run's {key}"
+        );
+    }
+    for key in ["obstacle_wall_s", "self_wall_s"] {
+        let e = format!("/collision/{key}");
+        let (got, want) = (sums[&e].as_f64().unwrap(), c[key].as_f64().unwrap());
+        assert!(want > 0.0 && (got - want).abs() <= 1e-9 * want, "Σ {e} = {got} vs {want}");
+        assert_eq!(back["rows"][&e], report["frames"], "rows of {e}");
+    }
+    // The frame steps of the counters are the cloth's.
+    assert_eq!(back["steps"]["/collision/self_contacts"], back["steps"]["/cloth"]);
+
+    // Obstacles only: no self-collision entities. No collision: none.
+    let chain = drape_run(&chain_scene(&dir), 100, &dir.join("chain.rrd"));
+    let back = read_back(&dir.join("chain.rrd"));
+    let temporal = strings(&back["temporal_entities"]);
+    assert!(temporal.contains(&"/collision/obstacle_contacts"), "{temporal:?}");
+    assert!(!temporal.contains(&"/collision/self_contacts"), "{temporal:?}");
+    assert_eq!(
+        back["scalar_sums"]["/collision/obstacle_contacts"].as_f64(),
+        chain["collision"]["obstacle_contacts"].as_u64().map(|n| n as f64)
+    );
+    drape_run(&repo().join("scenes/drum.json"), 20, &dir.join("drum.rrd"));
+    let back = read_back(&dir.join("drum.rrd"));
+    assert!(
+        !strings(&back["temporal_entities"])
+            .iter()
+            .any(|e| e.starts_with("/collision")),
+        "{}",
+        back["temporal_entities"]
+    );
+}
+
 /// Writes `DIR/chain.json`: a chain pinned at both ends falling onto a ball
 /// above the ground (curves and obstacles in one scene).
 fn chain_scene(dir: &Path) -> PathBuf {
