@@ -8,6 +8,7 @@
 //   flow.js    the flow slice of fluid scenes
 //   panel.js   parameters, scheme and scene pickers, controls
 //   stats.js   the stats table and the real-time badge
+//   contact.js the contact row and what limits the speed
 //   plot.js    the energy plot
 //   state.js   the observable client state (window.drapeClient)
 //

@@ -119,10 +119,16 @@ fn collision_scalars(
     let (bt, bi) = last.unwrap_or(now);
     let d = |a: u64, b: u64| a.saturating_sub(b) as f64;
     let mut v = vec![
-        ("/collision/obstacle_contacts", d(t.obstacle_contacts, bt.obstacle_contacts)),
+        (
+            "/collision/obstacle_contacts",
+            d(t.obstacle_contacts, bt.obstacle_contacts),
+        ),
         ("/collision/edge_contacts", d(t.edge_contacts, bt.edge_contacts)),
         ("/collision/face_contacts", d(t.face_contacts, bt.face_contacts)),
-        ("/collision/obstacle_wall_s", (t.obstacle_wall_s - bt.obstacle_wall_s).max(0.0)),
+        (
+            "/collision/obstacle_wall_s",
+            (t.obstacle_wall_s - bt.obstacle_wall_s).max(0.0),
+        ),
     ];
     if c.self_collision() {
         v.extend([
@@ -130,7 +136,10 @@ fn collision_scalars(
             ("/collision/ccd_hits", d(t.ccd_hits, bt.ccd_hits)),
             ("/collision/requery_hits", d(i.requery_hits, bi.requery_hits)),
             ("/collision/zones", d(i.zones, bi.zones)),
-            ("/collision/self_wall_s", (t.self_wall_s - bt.self_wall_s).max(0.0)),
+            (
+                "/collision/self_wall_s",
+                (t.self_wall_s - bt.self_wall_s).max(0.0),
+            ),
         ]);
     }
     (v, Some(now))

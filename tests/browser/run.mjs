@@ -598,6 +598,53 @@ test('hanging shows its auto step policy; the paper RK4 preset and the policy pr
   assert.deepEqual(consoleErrors, []);
 });
 
+test('fold shows the contact row (share of the step, contacts per step) and what limits the speed; the drum has no row', async () => {
+  const row = () =>
+    page.evaluate(() => ({
+      hidden: document.getElementById('st-contact-row').hidden,
+      text: document.getElementById('st-contact').textContent,
+      sub: document.getElementById('st-contact-sub').textContent,
+      badge: document.getElementById('st-rt').textContent,
+      title: document.getElementById('st-rt').title,
+      limit: document.getElementById('st-limit').textContent,
+    }));
+  // The drum (no collision stage): no contact row.
+  await page.waitForFunction(() => window.drapeClient.sceneName === 'drum');
+  await control('play');
+  await page.waitForFunction(() => window.drapeClient.stats && window.drapeClient.stats.running);
+  assert.equal((await row()).hidden, true);
+  assert.equal((await api('GET', '/stats')).body.collision, null);
+
+  await page.locator('#scene-select').selectOption('fold');
+  await page.waitForFunction(() => window.drapeClient.sceneName === 'fold');
+  // Within a few seconds the server closes its first ≈ 1 s window.
+  await page.waitForFunction(
+    () => / % of the step · [\d,.]+ contacts\/step$/.test(document.getElementById('st-contact').textContent),
+    null,
+    { timeout: 60_000 },
+  );
+  let r = await row();
+  assert.equal(r.hidden, false);
+  assert.match(r.text, /^(\d+(\.\d)?|<0\.1) % of the step · [\d,.]+ contacts\/step$/);
+  assert.match(r.sub, /^obstacles .* %.*\/step\) · self .* %.*crossings\/step\)$/);
+  const stats = (await api('GET', '/stats')).body;
+  assert.equal(stats.collision.self_collision, true);
+  assert.ok(stats.collision.steps > 0 && stats.step_split, JSON.stringify(stats.collision));
+  // The badge names what limits it: the biggest stage when behind, the
+  // collision share when it keeps up.
+  await page.waitForFunction(() => document.getElementById('st-rt').title.startsWith('what limits the speed: '));
+  r = await row();
+  assert.equal(r.title, `what limits the speed: ${r.limit}`);
+  if (r.badge.startsWith('behind')) assert.match(r.limit, /^(limited by .* \(\d.* % of the step\)|behind, but the solver steps only)/, r.limit);
+  else assert.match(r.limit, /^keeps up \(collision .* % of the step\)$/, r.limit);
+
+  // Back to the drum: the row goes away.
+  await page.locator('#scene-select').selectOption('drum');
+  await page.waitForFunction(() => window.drapeClient.sceneName === 'drum' && document.getElementById('st-contact-row').hidden);
+  assert.equal((await row()).text, '');
+  assert.deepEqual(consoleErrors, []);
+});
+
 test('a server with a control token refuses a viewer, accepts the token', async () => {
   const TOKEN = 'tok-0123456789abcdef';
   const s = await startServer('127.0.0.1:0', ['--token', TOKEN]);

@@ -1,8 +1,8 @@
 // Unit tests of the web client's pure modules under node (no browser):
 // the frame decoder (kind 1, the compact kind 2 and the packed kind 3),
 // the token and
-// WebSocket URL handling, the Step button's step count and the real-time
-// badge's text. `node --test tests/browser/wire.test.mjs` runs them alone;
+// WebSocket URL handling, the Step button's step count, the real-time
+// badge's text and the contact row. `node --test tests/browser/wire.test.mjs` runs them alone;
 // run.mjs imports this file so the browser test run includes them.
 
 import { test } from 'node:test';
@@ -22,6 +22,7 @@ import { mayControl, splitToken, wsUrl } from '../../web/js/access.js';
 import { stepsPerFrame, MAX_MANUAL_STEPS } from '../../web/js/state.js';
 import { choiceText, keepsUp, realTimeClass, realTimeText, recordingText, stepChoice } from '../../web/js/stats.js';
 import { PAPER_OMEGA_DT, policyLabel, presetPatch } from '../../web/js/step.js';
+import { contactDetail, contactText, limitText, percent, perStep } from '../../web/js/contact.js';
 
 /** A seeded generator (xorshift32), so a failure can be replayed. */
 function rng(seed) {
@@ -354,4 +355,84 @@ test('recording row: the file, or why the recorder stopped', () => {
   assert.equal(recordingText({}), null, 'an older server says nothing');
   assert.equal(recordingText({ recording: 'drum-20261217.rrd', record_error: null }), 'drum-20261217.rrd');
   assert.equal(recordingText({ recording: null, record_error: 'size cap of 512 MB reached' }), 'stopped: size cap of 512 MB reached');
+});
+
+/** Stats of a fold-like scene: self-collision takes most of the step. */
+function foldStats(extra = {}) {
+  return {
+    running: true,
+    pacing: 'realtime',
+    keeping_real_time: false,
+    real_time_factor: 0.8,
+    collision: {
+      self_collision: true,
+      recent: {
+        share: 0.9662,
+        obstacle_share: 0.0352,
+        self_share: 0.931,
+        contacts_per_step: 788.89,
+        obstacle_contacts_per_step: 324.7,
+        self_contacts_per_step: 464.2,
+        ccd_hits_per_step: 0,
+      },
+    },
+    step_split: {
+      stepping_share: 0.996,
+      collision_share: 0.9662,
+      obstacle_share: 0.0352,
+      self_share: 0.931,
+      fluid_share: null,
+      fabric_share: 0.0338,
+    },
+    ...extra,
+  };
+}
+
+test('contact row: share of the step and contacts per step; none without a collision stage', () => {
+  assert.equal(percent(0.9662), '97 %');
+  assert.equal(percent(0.0352), '3.5 %');
+  assert.equal(percent(0.0004), '<0.1 %');
+  assert.equal(percent(0), '0 %');
+  assert.equal(percent(null), '–');
+  assert.equal(perStep(788.89), '789');
+  assert.equal(perStep(1234.4), '1,234');
+  assert.equal(perStep(12.4), '12');
+  assert.equal(perStep(3.46), '3.5');
+  assert.equal(perStep(0), '0');
+  const s = foldStats();
+  assert.equal(contactText(s), '97 % of the step · 789 contacts/step');
+  assert.equal(contactDetail(s), 'obstacles 3.5 % (325/step) · self 93 % (464/step, 0 crossings/step)');
+  // Obstacles only: no self part.
+  const table = { ...s, collision: { ...s.collision, self_collision: false } };
+  assert.equal(contactDetail(table), 'obstacles 3.5 % (325/step)');
+  // No window yet, no collision stage, an older server.
+  assert.equal(contactText({ collision: { self_collision: true, recent: null } }), 'measuring…');
+  assert.equal(contactDetail({ collision: { recent: null } }), '');
+  assert.equal(contactText({ collision: null }), null);
+  assert.equal(contactText({}), null);
+  assert.equal(contactDetail({}), '');
+});
+
+test('what limits the speed: the biggest stage when behind, the shares when it keeps up', () => {
+  assert.equal(limitText(foldStats(), false), 'limited by self-collision (93 % of the step)');
+  const fluid = foldStats({
+    collision: null,
+    step_split: { stepping_share: 0.99, collision_share: null, obstacle_share: null, self_share: null, fluid_share: 0.82, fabric_share: 0.18 },
+  });
+  assert.equal(limitText(fluid, false), 'limited by the fluid (82 % of the step)');
+  assert.equal(limitText(fluid, true), 'keeps up (fluid 82 % of the step)');
+  const springs = foldStats({
+    step_split: { stepping_share: 0.99, collision_share: null, obstacle_share: null, self_share: null, fluid_share: null, fabric_share: 1 },
+  });
+  assert.equal(limitText(springs, false), 'limited by the fabric step (springs, integrator) (100 % of the step)');
+  assert.equal(limitText(springs, true), 'keeps up');
+  assert.equal(limitText(foldStats(), true), 'keeps up (collision 97 % of the step)');
+  // The solver idles most of the time yet the scene is behind: not the step.
+  const idle = foldStats({ step_split: { ...foldStats().step_split, stepping_share: 0.4 } });
+  assert.match(limitText(idle, false), /^behind, but the solver steps only 40 % of the time/);
+  // Paused, nothing measured, an older server.
+  assert.equal(limitText({ ...foldStats(), running: false }, null), '');
+  assert.equal(limitText(foldStats({ step_split: null }), false), 'behind: measuring where the time goes…');
+  assert.equal(limitText(foldStats({ step_split: undefined }), true), 'keeps up');
+  assert.equal(limitText(null, null), '');
 });

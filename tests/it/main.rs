@@ -19,7 +19,7 @@ mod physics;
 #[cfg(feature = "rerun")]
 mod rerun;
 mod self_contact;
-mod server;
 mod serve_collision;
+mod server;
 mod step_policy;
 mod sweep;

@@ -233,7 +233,10 @@ fn collision_counters_are_recorded_per_frame_and_sum_to_the_run() {
     for key in ["obstacle_wall_s", "self_wall_s"] {
         let e = format!("/collision/{key}");
         let (got, want) = (sums[&e].as_f64().unwrap(), c[key].as_f64().unwrap());
-        assert!(want > 0.0 && (got - want).abs() <= 1e-9 * want, "Σ {e} = {got} vs {want}");
+        assert!(
+            want > 0.0 && (got - want).abs() <= 1e-9 * want,
+            "Σ {e} = {got} vs {want}"
+        );
         assert_eq!(back["rows"][&e], report["frames"], "rows of {e}");
     }
     // The frame steps of the counters are the cloth's.

@@ -26,7 +26,10 @@ struct Served {
 
 impl Served {
     async fn start(scene: &str, running: bool) -> Self {
-        let mut cfg = Config::new(repo().join("scenes"), repo().join("scenes").join(format!("{scene}.json")));
+        let mut cfg = Config::new(
+            repo().join("scenes"),
+            repo().join("scenes").join(format!("{scene}.json")),
+        );
         cfg.runner = RunnerOptions {
             running,
             pacing: Pacing::RealTime,
@@ -71,7 +74,9 @@ impl Served {
 
     /// Manual steps; the answer is the stats after them.
     async fn step(&self, n: u64) -> Value {
-        let (s, v) = self.post("/api/control", json!({"action": "step", "steps": n})).await;
+        let (s, v) = self
+            .post("/api/control", json!({"action": "step", "steps": n}))
+            .await;
         assert_eq!(s, StatusCode::OK, "{v}");
         v
     }
@@ -122,11 +127,18 @@ async fn stats_report_the_collision_stage_growing_for_fold_and_null_for_drum() {
     let [obstacle, selfc, ccd] = headless_totals("fold", 150);
     assert!(obstacle > 0, "fold touches the ground within 150 steps");
     assert_eq!(
-        [u(ca, "obstacle_contacts"), u(ca, "self_contacts"), u(ca, "ccd_hits")],
+        [
+            u(ca, "obstacle_contacts"),
+            u(ca, "self_contacts"),
+            u(ca, "ccd_hits")
+        ],
         [obstacle, selfc, ccd]
     );
     assert_eq!(u(ca, "contacts"), obstacle + selfc + ccd);
-    assert!(f(ca, "obstacle_wall_s") > 0.0 && f(ca, "self_wall_s") > 0.0, "{ca}");
+    assert!(
+        f(ca, "obstacle_wall_s") > 0.0 && f(ca, "self_wall_s") > 0.0,
+        "{ca}"
+    );
 
     // A second window's worth: the totals grow, and once ≥ 1 s of wall
     // time passed a step closes the window, its rates those of its steps.
@@ -148,7 +160,10 @@ async fn stats_report_the_collision_stage_growing_for_fold_and_null_for_drum() {
     assert_eq!(u(r, "steps"), in_window, "{r}");
     assert!(f(r, "window_s") >= 1.0, "{r}");
     let per = (u(cb, "contacts") - before) as f64 / in_window as f64;
-    assert!((f(r, "contacts_per_step") - per).abs() <= 1e-9 * per.max(1.0), "{r}");
+    assert!(
+        (f(r, "contacts_per_step") - per).abs() <= 1e-9 * per.max(1.0),
+        "{r}"
+    );
     let share = f(r, "share");
     assert!(share > 0.0 && share <= 1.0, "{r}");
     assert!((share - f(r, "obstacle_share") - f(r, "self_share")).abs() < 1e-12);

@@ -1,9 +1,11 @@
 // The stats table (sim time, steps/s, frames/s received, ω_max·Δt, the
 // real-time badge — green when the scene keeps up at ≥ 1× — with the scheme
-// and ωΔt stepped with and the step policy's reason, stability, recording)
+// and ωΔt stepped with and the step policy's reason, what limits the speed
+// and the contact row (contact.js), stability, recording)
 // from `{"type":"stats"}` messages and the answers of `POST /api/control`,
 // plus the energy plot fed from the same messages.
 
+import { showContact } from './contact.js';
 import { plotEnergy } from './plot.js';
 import { $, client, finite } from './state.js';
 
@@ -98,6 +100,7 @@ export function showStats(s) {
     badge.textContent = 'stable';
     badge.className = 'badge good';
   }
+  showContact(s, keepsUp(s));
   showRecording(s);
   plotEnergy(s);
 }
