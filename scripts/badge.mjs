@@ -1,7 +1,8 @@
 // The real-time badge a user sees: starts `drape serve`, opens the client in
 // headless Chromium, picks each scene from the scene menu like a user, waits,
-// and reads the client's "real time" badge and the frames it drew. Prints a
-// Markdown table (docs/performance.md keeps the last one).
+// and reads the client's "real time" badge, what it says limits the speed
+// (its tooltip and the line under it), the contact row and the frames it
+// drew. Prints a Markdown table (docs/performance.md keeps the last one).
 //
 //   (cd web && npm ci) && cargo build --release
 //   node scripts/badge.mjs [--bin target/release/drape] [--wait 12] [--scenes a,b]
@@ -81,23 +82,27 @@ try {
   await page.goto(server.url);
   await page.waitForFunction(() => window.drapeClient && window.drapeClient.framesReceived > 0, null, { timeout: 60_000 });
   console.log(`real-time badge ${opts.wait} s after loading each scene (client and server on this machine, ${opts.bin})\n`);
-  console.log('| scene | badge | server real-time factor | frames drawn/s | step |');
-  console.log('|---|---|---|---|---|');
+  console.log('| scene | badge | server real-time factor | frames drawn/s | step | what limits it (badge tooltip) | contact row |');
+  console.log('|---|---|---|---|---|---|---|');
   for (const name of scenes) {
     await page.locator('#scene-select').selectOption(name);
     await page.waitForFunction((n) => window.drapeClient.sceneName === n, name, { timeout: 60_000 });
     const f0 = await page.evaluate(() => window.drapeClient.framesReceived);
     const t0 = Date.now();
     await page.waitForTimeout(opts.wait * 1000);
-    const [badge, choice, f1] = await page.evaluate(() => [
+    const [badge, choice, f1, limit, contact] = await page.evaluate(() => [
       document.getElementById('st-rt').textContent,
       document.getElementById('st-choice').textContent,
       window.drapeClient.framesReceived,
+      document.getElementById('st-limit').textContent,
+      document.getElementById('st-contact-row').hidden
+        ? '–'
+        : [document.getElementById('st-contact').textContent, document.getElementById('st-contact-sub').textContent.replaceAll('\n', ', ')].join(': '),
     ]);
     const fps = ((f1 - f0) * 1000) / (Date.now() - t0);
     const stats = await (await fetch(`${server.url}/api/stats`)).json();
     const rtf = Number.isFinite(stats.real_time_factor) ? stats.real_time_factor.toFixed(3) : '–';
-    console.log(`| ${name} | ${badge} | ${rtf} | ${fps.toFixed(1)} | ${choice} |`);
+    console.log(`| ${name} | ${badge} | ${rtf} | ${fps.toFixed(1)} | ${choice} | ${limit || '–'} | ${contact} |`);
   }
 } catch (e) {
   console.error(`badge.mjs: ${e.message}`);

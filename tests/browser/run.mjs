@@ -619,14 +619,14 @@ test('fold shows the contact row (share of the step, contacts per step) and what
   await page.waitForFunction(() => window.drapeClient.sceneName === 'fold');
   // Within a few seconds the server closes its first ≈ 1 s window.
   await page.waitForFunction(
-    () => / % of the step · [\d,.]+ contacts\/step$/.test(document.getElementById('st-contact').textContent),
+    () => / % of the step$/.test(document.getElementById('st-contact').textContent),
     null,
     { timeout: 60_000 },
   );
   let r = await row();
   assert.equal(r.hidden, false);
-  assert.match(r.text, /^(\d+(\.\d)?|<0\.1) % of the step · [\d,.]+ contacts\/step$/);
-  assert.match(r.sub, /^obstacles .* %.*\/step\) · self .* %.*crossings\/step\)$/);
+  assert.match(r.text, /^(\d+(\.\d)?|<0\.1) % of the step$/);
+  assert.match(r.sub, /^[\d,.]+ contacts\/step\nobstacles (\d+(\.\d)?|<0\.1) % · [\d,.]+\/step\nself (\d+(\.\d)?|<0\.1) % · [\d,.]+\/step/);
   const stats = (await api('GET', '/stats')).body;
   assert.equal(stats.collision.self_collision, true);
   assert.ok(stats.collision.steps > 0 && stats.step_split, JSON.stringify(stats.collision));

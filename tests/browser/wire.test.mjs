@@ -400,17 +400,20 @@ test('contact row: share of the step and contacts per step; none without a colli
   assert.equal(perStep(3.46), '3.5');
   assert.equal(perStep(0), '0');
   const s = foldStats();
-  assert.equal(contactText(s), '97 % of the step · 789 contacts/step');
-  assert.equal(contactDetail(s), 'obstacles 3.5 % (325/step) · self 93 % (464/step, 0 crossings/step)');
+  assert.equal(contactText(s), '97 % of the step');
+  assert.deepEqual(contactDetail(s), ['789 contacts/step', 'obstacles 3.5 % · 325/step', 'self 93 % · 464/step']);
+  // Crossings caught by the continuous check are named when there are any.
+  const ccd = { ...s, collision: { ...s.collision, recent: { ...s.collision.recent, ccd_hits_per_step: 0.25 } } };
+  assert.equal(contactDetail(ccd)[2], 'self 93 % · 464/step · 0.3 crossings/step');
   // Obstacles only: no self part.
   const table = { ...s, collision: { ...s.collision, self_collision: false } };
-  assert.equal(contactDetail(table), 'obstacles 3.5 % (325/step)');
+  assert.deepEqual(contactDetail(table), ['789 contacts/step', 'obstacles 3.5 % · 325/step']);
   // No window yet, no collision stage, an older server.
   assert.equal(contactText({ collision: { self_collision: true, recent: null } }), 'measuring…');
-  assert.equal(contactDetail({ collision: { recent: null } }), '');
+  assert.deepEqual(contactDetail({ collision: { recent: null } }), []);
   assert.equal(contactText({ collision: null }), null);
   assert.equal(contactText({}), null);
-  assert.equal(contactDetail({}), '');
+  assert.deepEqual(contactDetail({}), []);
 });
 
 test('what limits the speed: the biggest stage when behind, the shares when it keeps up', () => {

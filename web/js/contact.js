@@ -23,33 +23,36 @@ export function perStep(x) {
 
 /**
  * The contact row's text: null when the scene has no collision stage (the
- * row is hidden), "measuring…" until the server closed a window, else
- * "97 % of the step · 789 contacts/step". Pure.
+ * row is hidden), "measuring…" until the server closed a window, else the
+ * share of the step spent in collision, "97 % of the step". Pure.
  */
 export function contactText(s) {
   const c = s && s.collision;
   if (!c || typeof c !== 'object') return null;
   const r = c.recent;
   if (!r || typeof r !== 'object') return 'measuring…';
-  return `${percent(r.share)} of the step · ${perStep(r.contacts_per_step)} contacts/step`;
+  return `${percent(r.share)} of the step`;
 }
 
 /**
- * The contact row's second line: the split between obstacles and the
- * self-collision, "obstacles 3.5 % (325/step) · self 93 % (464/step, 0
- * crossings/step)"; "" when unknown. Pure.
+ * The contact row's lines under it: contacts per step, then the split
+ * between obstacles and the self-collision ("789 contacts/step",
+ * "obstacles 3.5 % · 325/step", "self 93 % · 464/step", with the crossings
+ * the continuous check caught when there were any); [] when unknown. Pure.
  */
 export function contactDetail(s) {
   const c = s && s.collision;
   const r = c && c.recent;
-  if (!r || typeof r !== 'object') return '';
-  const parts = [`obstacles ${percent(r.obstacle_share)} (${perStep(r.obstacle_contacts_per_step)}/step)`];
+  if (!r || typeof r !== 'object') return [];
+  const lines = [
+    `${perStep(r.contacts_per_step)} contacts/step`,
+    `obstacles ${percent(r.obstacle_share)} · ${perStep(r.obstacle_contacts_per_step)}/step`,
+  ];
   if (c.self_collision) {
-    parts.push(
-      `self ${percent(r.self_share)} (${perStep(r.self_contacts_per_step)}/step, ${perStep(r.ccd_hits_per_step)} crossings/step)`,
-    );
+    const ccd = finite(r.ccd_hits_per_step) && r.ccd_hits_per_step > 0 ? ` · ${perStep(r.ccd_hits_per_step)} crossings/step` : '';
+    lines.push(`self ${percent(r.self_share)} · ${perStep(r.self_contacts_per_step)}/step${ccd}`);
   }
-  return parts.join(' · ');
+  return lines;
 }
 
 /** Below this share of wall time spent stepping, the step is not what limits. */
@@ -93,7 +96,7 @@ export function showContact(s, keeps) {
   const text = contactText(s);
   $('st-contact-row').hidden = text === null;
   $('st-contact').textContent = text || '';
-  $('st-contact-sub').textContent = contactDetail(s);
+  $('st-contact-sub').textContent = contactDetail(s).join('\n');
   const limit = limitText(s, keeps);
   $('st-limit').textContent = limit;
   $('st-rt').title = limit ? `what limits the speed: ${limit}` : '';
