@@ -635,7 +635,7 @@ test('fold shows the contact row (share of the step, contacts per step) and what
   await page.waitForFunction(() => document.getElementById('st-rt').title.startsWith('what limits the speed: '));
   r = await row();
   assert.equal(r.title, `what limits the speed: ${r.limit}`);
-  if (r.badge.startsWith('behind')) assert.match(r.limit, /^(limited by .* \(\d.* % of the step\)|behind, but the solver steps only)/, r.limit);
+  if (r.badge.startsWith('behind')) assert.match(r.limit, /^(limited by .* \(\d.* % of the step\)|behind; the solver steps only)/, r.limit);
   else assert.match(r.limit, /^keeps up \(collision .* % of the step\)$/, r.limit);
 
   // Back to the drum: the row goes away.

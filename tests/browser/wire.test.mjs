@@ -432,7 +432,7 @@ test('what limits the speed: the biggest stage when behind, the shares when it k
   assert.equal(limitText(foldStats(), true), 'keeps up (collision 97 % of the step)');
   // The solver idles most of the time yet the scene is behind: not the step.
   const idle = foldStats({ step_split: { ...foldStats().step_split, stepping_share: 0.4 } });
-  assert.match(limitText(idle, false), /^behind, but the solver steps only 40 % of the time/);
+  assert.equal(limitText(idle, false), 'behind; the solver steps only 40 % of the time (the rest: waiting for a core, output, commands)');
   // Paused, nothing measured, an older server.
   assert.equal(limitText({ ...foldStats(), running: false }, null), '');
   assert.equal(limitText(foldStats({ step_split: null }), false), 'behind: measuring where the time goes…');

@@ -84,7 +84,7 @@ export function limitText(s, keeps) {
     return notes.length ? `keeps up (${notes.join(', ')} of the step)` : 'keeps up';
   }
   if (finite(sp.stepping_share) && sp.stepping_share < STEPPING_BOUND) {
-    return `behind, but the solver steps only ${percent(sp.stepping_share)} of the time: the rest goes to output, commands and waiting for a core (other load on the machine)`;
+    return `behind; the solver steps only ${percent(sp.stepping_share)} of the time (the rest: waiting for a core, output, commands)`;
   }
   if (!stages.length) return 'behind';
   const [name, share] = stages.reduce((a, b) => (b[1] > a[1] ? b : a));
