@@ -319,6 +319,10 @@ impl Coupling {
         {
             return self.stop(world);
         }
+        if let Some(trip) = self.box_trip(world) {
+            world.stop_with(trip);
+            return false;
+        }
         let dt = world.params().dt;
         let n_sub = self.substeps_for(dt);
         let dt_f = n_sub as f64 * dt;
@@ -358,6 +362,73 @@ impl Coupling {
         self.last_end = Some(end);
         self.last = rep;
         true
+    }
+
+    /// How close the coupled surface comes to the faces of the fluid box:
+    /// the vertex deepest into a face's stop margin ([`Coupling::box_margin`];
+    /// or furthest beyond the face), the face's index in
+    /// `FluidParams::faces`, and the vertex's distance inside the face, m
+    /// (negative outside). `None` without coupled vertices.
+    pub fn box_clearance(&self, x: &[f64]) -> Option<(u32, usize, f64)> {
+        let (o, n, h) = (self.fluid.origin(), self.fluid.cells(), self.fluid.cell_size());
+        let margins: [f64; 6] = std::array::from_fn(|f| self.box_margin(f));
+        let mut best: Option<(u32, usize, f64)> = None;
+        for &v in &self.spec.coupled {
+            let p = &x[3 * v as usize..3 * v as usize + 3];
+            for a in 0..3 {
+                let lo = p[a] - o[a];
+                let hi = o[a] + n[a] as f64 * h - p[a];
+                for (face, d) in [(2 * a, lo), (2 * a + 1, hi)] {
+                    // A NaN position counts as outside.
+                    let d = if d.is_nan() { f64::NEG_INFINITY } else { d };
+                    // Ranked by how far inside its own margin.
+                    if best.is_none_or(|b| d - margins[face] < b.2 - margins[b.1]) {
+                        best = Some((v, face, d));
+                    }
+                }
+            }
+        }
+        best
+    }
+
+    /// The stop margin of face `face`, m. On an open face (inflow or
+    /// outflow) it is the reach of the exchange's delta stencil (2 h for
+    /// Peskin's 4-point kernel), plus the outflow buffer on an outflow face:
+    /// a marker closer than that has its stencil cut by the face (or
+    /// reaching into the buffer), so an artificial condition (the
+    /// prescribed inflow, the outflow's zero gradient, the buffer's
+    /// relaxation) and no longer the stream sets the flow the fabric meets.
+    /// A wall or slip face is a wall of the modelled tunnel: the fabric may
+    /// come up to it, and the margin is 0 (only leaving through it stops).
+    pub fn box_margin(&self, face: usize) -> f64 {
+        let p = self.fluid.params();
+        let h = self.fluid.cell_size();
+        let reach = self.spec.ib.kernel.reach_cells();
+        match p.faces[face] {
+            crate::fluid::Boundary::Outflow => (reach + p.outflow_buffer) * h,
+            crate::fluid::Boundary::Inflow(_) => reach * h,
+            crate::fluid::Boundary::Wall | crate::fluid::Boundary::Slip => 0.0,
+        }
+    }
+
+    /// The stop of a coupled vertex within [`Coupling::box_margin`] of a
+    /// face of the box (or beyond a wall): the run would go on with a flow the
+    /// scene does not model, and a canopy drifting through the outflow
+    /// face grew a flow of 10× the stream and a drag of 3× before anything
+    /// non-finite showed (docs/parachute_opening.md, "Past the scene's
+    /// duration").
+    fn box_trip(&self, world: &World) -> Option<Trip> {
+        let (vertex, face, inside) = self.box_clearance(&world.state.x)?;
+        let margin = self.box_margin(face);
+        (inside < margin).then(|| Trip::LeftFluidBox {
+            step: world.state.step,
+            time: world.state.t,
+            vertex,
+            face: crate::fluid::FACE_NAMES[face],
+            condition: self.fluid.params().faces[face].name(),
+            inside,
+            margin,
+        })
     }
 
     /// Normals, lumped areas and the fabric's total velocity (the

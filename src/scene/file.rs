@@ -174,6 +174,11 @@ pub struct FluidFile {
     pub viscous_tol: Option<f64>,
     #[serde(default)]
     pub max_cg_iters: Option<usize>,
+    /// Buffer layer before each outflow face, in cells, where the flow is
+    /// relaxed toward the stream so a wake leaves without reverse flow
+    /// (default 0, off).
+    #[serde(default)]
+    pub outflow_buffer: Option<f64>,
     /// Fabric sub-steps per fluid step: `"auto"` (default, the largest
     /// count with the fluid step inside its CFL limit) or a number.
     #[serde(default)]

@@ -768,7 +768,7 @@ impl Sim {
             dt_limit: w.dt_limit(),
             step_policy: super::command::live_policy(&self.session),
             stable: w.stable,
-            trip: w.trip.map(|t| t.to_string()),
+            trip: self.trip_text(),
             running: self.running,
             pacing: self.pacing,
             real_time_factor: self.real_time_factor,
@@ -788,10 +788,16 @@ impl Sim {
         self.stats_tx.send_replace(s);
     }
 
+    /// Why the guard stopped the scene, naming it (`None` while stable).
+    fn trip_text(&self) -> Option<String> {
+        let t = self.session.world.trip?;
+        Some(format!("scene {}: {t}", self.session.scene.name))
+    }
+
     /// Starts (or keeps) playing, optionally switching the pacing.
     fn play(&mut self, pacing: Option<Pacing>) -> Result<(), SimError> {
-        if let Some(t) = self.session.world.trip {
-            return Err(SimError::Unstable(t.to_string()));
+        if let Some(t) = self.trip_text() {
+            return Err(SimError::Unstable(t));
         }
         if let Some(p) = pacing {
             self.pacing = p;
@@ -813,8 +819,8 @@ impl Sim {
 
     /// Manual stepping: `n` steps now, then a frame.
     fn step(&mut self, n: u64) -> Result<u64, SimError> {
-        if let Some(t) = self.session.world.trip {
-            return Err(SimError::Unstable(t.to_string()));
+        if let Some(t) = self.trip_text() {
+            return Err(SimError::Unstable(t));
         }
         let rep = self.session.step_n(n);
         self.session.world.check_and_snapshot();

@@ -20,8 +20,27 @@ pub struct StepReport {
 /// Why the guard stopped the simulation.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Trip {
-    NonFinite { step: u64 },
-    Exploded { step: u64, max_strain: f64 },
+    NonFinite {
+        step: u64,
+    },
+    Exploded {
+        step: u64,
+        max_strain: f64,
+    },
+    /// A coupled vertex of a fluid scene came closer than `margin` (m) to a
+    /// face of the fluid box, or left it (`inside` < 0: m inside the face),
+    /// at time `time` (s): the flow the fabric meets there is the face's
+    /// condition, not the stream's.
+    LeftFluidBox {
+        step: u64,
+        time: f64,
+        vertex: u32,
+        face: &'static str,
+        /// The face's condition: "outflow", "inflow", "slip" or "wall".
+        condition: &'static str,
+        inside: f64,
+        margin: f64,
+    },
 }
 
 impl std::fmt::Display for Trip {
@@ -30,6 +49,34 @@ impl std::fmt::Display for Trip {
             Trip::NonFinite { step } => write!(f, "non-finite state at step {step}"),
             Trip::Exploded { step, max_strain } => {
                 write!(f, "blow-up at step {step} (max strain {max_strain:.3e})")
+            }
+            Trip::LeftFluidBox {
+                step,
+                time,
+                vertex,
+                face,
+                condition,
+                inside,
+                margin,
+            } => {
+                let what = if *inside < 0.0 {
+                    format!(
+                        "fabric left the fluid box: coupled vertex {vertex} is {:.3} m beyond its {face} face ({condition})",
+                        -inside
+                    )
+                } else {
+                    format!(
+                        "fabric at the edge of the fluid box: coupled vertex {vertex} is {inside:.3} m from its {face} face ({condition})"
+                    )
+                };
+                write!(
+                    f,
+                    "{what} at t = {time:.4} s (step {step}; the stop margin is {margin:.3} m: on an \
+                     open face the coupling stencil's reach and any outflow buffer, within which \
+                     the face's condition and not the stream sets the flow the fabric meets); \
+                     last good state kept; enlarge the box or let it follow the payload \
+                     (fluid.frame \"payload\")"
+                )
             }
         }
     }

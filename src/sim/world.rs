@@ -580,6 +580,15 @@ impl World {
         true
     }
 
+    /// Stops the world for a reason found outside the guard (a fluid
+    /// scene's fabric leaving the fluid box, `Trip::LeftFluidBox`), the way
+    /// the guard does: the last good state is restored and kept.
+    pub fn stop_with(&mut self, trip: Trip) {
+        self.trip = Some(trip);
+        self.state = self.last_good.clone();
+        self.stable = false;
+    }
+
     pub(super) fn trip_non_finite(&mut self) {
         self.trip = Some(Trip::NonFinite {
             step: self.state.step + 1,

@@ -15,6 +15,7 @@ mod implicit;
 mod install;
 mod live;
 mod parachute;
+mod parachute_box;
 mod physics;
 #[cfg(feature = "rerun")]
 mod rerun;

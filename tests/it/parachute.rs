@@ -142,12 +142,17 @@ fn coupled_steps_are_divergence_free_and_the_exchange_is_equal_and_opposite() {
 #[test]
 fn the_payload_frame_is_a_galilean_change_of_the_tunnel_frame() {
     let run = |frame: &str| {
-        let sc = parse(&small_cross(&format!(r#", "frame": "{frame}""#))).unwrap();
+        // Four cells longer than `small_cross` downstream (to z = 1.6 m):
+        // in the tunnel frame the canopy drifts 0.9 m in 0.3 s, and the
+        // short box's outflow face would stop it (`parachute_box.rs`).
+        let json = small_cross(&format!(r#", "frame": "{frame}""#)).replace("[12, 12, 16]", "[12, 12, 20]");
+        let sc = parse(&json).unwrap();
+        assert_eq!(sc.fluid.as_ref().unwrap().params.cells, [12, 12, 20]);
         let payload = sc.canopy.as_ref().unwrap().payload as usize;
         let mut s = Session::new(sc);
         let z0 = s.world.state.x[3 * payload + 2];
         while s.world.state.t < 0.3 {
-            assert!(s.step_n(50).stable);
+            assert!(s.step_n(50).stable, "{:?}", s.world.trip);
         }
         let d = s.chute_diag().unwrap();
         let cp = s.coupling.as_ref().unwrap();
@@ -598,6 +603,7 @@ fn g11_parachute_inflates_to_a_steady_dome() {
     sc["material"]["m"] = (m_shipped * 288.0 / 168.0).into();
     sc["fluid"]["cells"] = serde_json::json!([24, 24, 32]);
     sc["fluid"]["origin"] = serde_json::json!([-1.2, -1.2, -1.7]);
+    tunnel_frame(&mut sc);
     let sc = parse(&sc.to_string()).unwrap();
     let roles = sc.canopy.clone().unwrap();
     assert_eq!(roles.canopy_verts, 168);
@@ -651,7 +657,17 @@ fn cheap_cross(m_shipped: f64, added_mass: f64) -> serde_json::Value {
     sc["fluid"]["cells"] = serde_json::json!([24, 24, 32]);
     sc["fluid"]["origin"] = serde_json::json!([-1.2, -1.2, -1.5]);
     sc["fluid"]["coupling"]["added_mass"] = added_mass.into();
+    tunnel_frame(&mut sc);
     sc
+}
+
+/// The set-up these inflation tests were calibrated in (sessions 4–10):
+/// the tunnel frame without an outflow buffer. Their short boxes hold the
+/// canopy for their 0.5–0.7 s; the shipped scenes follow the payload and
+/// damp the wake before the outflow (tested in `parachute_box.rs`).
+fn tunnel_frame(sc: &mut serde_json::Value) {
+    sc["fluid"]["frame"] = "tunnel".into();
+    sc["fluid"]["outflow_buffer"] = 0.0.into();
 }
 
 /// A cross at a real cloth's areal density (1e-4 kg per vertex on the

@@ -44,6 +44,7 @@
 //! stencils); this file holds the state, its set-up and the boundary values.
 
 mod advect;
+mod buffer;
 mod delta;
 mod grid;
 mod krylov;
@@ -432,6 +433,7 @@ impl Fluid {
         sub_grad(&self.g, &self.fixed, &mut self.vel, &self.pressure, scale);
         let t1 = std::time::Instant::now();
         let iters = self.diffuse(dt);
+        self.damp_outflow_buffer(dt);
         self.momentum_wall_s = [(t1 - t0).as_secs_f64(), t1.elapsed().as_secs_f64()];
         Ok(iters)
     }

@@ -102,6 +102,29 @@ pub enum DeltaKernel {
     Roma3,
 }
 
+impl DeltaKernel {
+    /// Half the support of the kernel, in cells: how far from a marker the
+    /// stencil reaches (Peskin 2, Roma 1.5).
+    pub fn reach_cells(self) -> f64 {
+        match self {
+            DeltaKernel::Peskin4 => 2.0,
+            DeltaKernel::Roma3 => 1.5,
+        }
+    }
+}
+
+impl Boundary {
+    /// The condition's name as the scene format spells it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Boundary::Wall => "wall",
+            Boundary::Slip => "slip",
+            Boundary::Inflow(_) => "inflow",
+            Boundary::Outflow => "outflow",
+        }
+    }
+}
+
 /// Index of each face in [`FluidParams::faces`].
 pub const X_LO: usize = 0;
 pub const X_HI: usize = 1;
@@ -147,6 +170,12 @@ pub struct FluidParams {
     pub viscous_tol: f64,
     /// Iteration cap of each CG solve. Default 2000.
     pub max_cg_iters: usize,
+    /// Thickness of the buffer (fringe) layer before each outflow face, in
+    /// cells; 0 (default) is off. Inside it the velocity is relaxed toward
+    /// the undisturbed stream (the inflow velocity), strongest at the face,
+    /// so that a wake leaves the box without reverse flow entering through
+    /// the open face (`buffer`).
+    pub outflow_buffer: f64,
 }
 
 impl Default for FluidParams {
@@ -174,6 +203,7 @@ impl Default for FluidParams {
             pressure_tol: 1e-6,
             viscous_tol: 1e-8,
             max_cg_iters: 2000,
+            outflow_buffer: 0.0,
         }
     }
 }
@@ -252,6 +282,22 @@ impl FluidParams {
         }
         if self.max_cg_iters == 0 {
             return Err(fluid_err("max_cg_iters", "must be >= 1"));
+        }
+        if !(self.outflow_buffer >= 0.0 && self.outflow_buffer.is_finite()) {
+            return Err(fluid_err("outflow_buffer", "must be finite and >= 0 (cells)"));
+        }
+        for (f, b) in self.faces.iter().enumerate() {
+            if *b == Boundary::Outflow && 2.0 * self.outflow_buffer > self.cells[f / 2] as f64 {
+                return Err(fluid_err(
+                    "outflow_buffer",
+                    format!(
+                        "{} cells is more than half the {} cells across to the {} face",
+                        self.outflow_buffer,
+                        self.cells[f / 2],
+                        FACE_NAMES[f]
+                    ),
+                ));
+            }
         }
         let mut has_inflow = false;
         let mut has_outflow = false;

@@ -130,6 +130,7 @@ fn flow_params(ctx: &Ctx, f: &FluidFile) -> Result<FluidParams, SceneError> {
             Some(n) => n,
             None => d.max_cg_iters,
         },
+        outflow_buffer: f.outflow_buffer.unwrap_or(d.outflow_buffer),
     };
     params
         .validate()
