@@ -108,6 +108,14 @@ impl Plan {
 }
 
 /// The fast Poisson solver's plans, eigenvalues, pivots and scratch.
+/// Least modes per rayon job in the tridiagonal sweeps along z. Each layer
+/// is a sweep of its own (2 n_z of them per solve), and a layer of the
+/// parachutes' boxes (24 × 24 to 40 × 40 modes) is microseconds of work:
+/// split across threads, the wake-ups cost more than the arithmetic. Below
+/// twice this many modes a layer runs on the calling thread. Same
+/// arithmetic per element either way, so the same bits.
+const THOMAS_MIN_LEN: usize = 4096;
+
 pub(super) struct Spectral {
     n: [usize; 3],
     x: Plan,
@@ -199,6 +207,7 @@ impl Spectral {
         phi[..nxy]
             .par_iter_mut()
             .zip(inv[..nxy].par_iter())
+            .with_min_len(THOMAS_MIN_LEN)
             .for_each(|(b, m)| *b *= m);
         for k in 1..n[2] {
             let (head, tail) = phi.split_at_mut(k * nxy);
@@ -206,6 +215,7 @@ impl Spectral {
             tail[..nxy]
                 .par_iter_mut()
                 .zip(prev.par_iter().zip(inv[k * nxy..(k + 1) * nxy].par_iter()))
+                .with_min_len(THOMAS_MIN_LEN)
                 .for_each(|(b, (p, m))| *b = (*b + p) * m);
         }
         for k in (0..n[2].saturating_sub(1)).rev() {
@@ -214,6 +224,7 @@ impl Spectral {
             head[k * nxy..]
                 .par_iter_mut()
                 .zip(next.par_iter().zip(inv[k * nxy..(k + 1) * nxy].par_iter()))
+                .with_min_len(THOMAS_MIN_LEN)
                 .for_each(|(y, (p, m))| *y += p * m);
         }
         self.slabs(phi, false);
