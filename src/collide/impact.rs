@@ -281,7 +281,7 @@ impl ImpactZones {
             && self.last.unresolved == 0
             && moved.len() == world.n_verts()
             && cloth.x_prev.len() == world.state.x.len()
-            && ((self.shortcut && nothing_crosses(world, &cloth, &sweeps))
+            && ((self.shortcut && nothing_crosses(world, (list, &mut self.vbox), &cloth, &sweeps))
                 || self.moved_pairs_clear(world, list, &cloth, moved))
         {
             // What a first re-query pass would find: nothing.
@@ -367,7 +367,10 @@ impl ImpactZones {
         sweeps: &Sweeps,
         shortcut: bool,
     ) -> usize {
-        if shortcut && self.requery_passes > 0 && nothing_crosses(world, cloth, sweeps) {
+        if shortcut
+            && self.requery_passes > 0
+            && nothing_crosses(world, (list, &mut self.vbox), cloth, sweeps)
+        {
             // What the first re-query pass would find: nothing.
             self.last.requery_passes += 1;
             self.shortcut = true;
@@ -681,18 +684,22 @@ impl ImpactZones {
 }
 
 /// Whether the first re-query pass would find no crossing, decided from
-/// what the sweeps know: no vertex was moved by `safe_shift` (so only the
-/// pairs marked for the continuous check can cross, see `Sweeps`), and each
-/// marked pair is either too far apart at the start for its vertices' moves
-/// (`cannot_cross`) or checked exactly here, as `check_pair` would. Nothing
-/// is moved, so the answer is the pass's, and the pass (which gathers the
-/// whole list) is skipped.
-fn nothing_crosses(world: &World, cloth: &Cloth, sweeps: &Sweeps) -> bool {
+/// what the sweeps know: a pair none of whose vertices was moved by
+/// `safe_shift` can only cross if it is marked for the continuous check
+/// (see `Sweeps`), and each marked pair is either too far apart at the
+/// start for its vertices' moves (`cannot_cross`) or checked exactly here,
+/// as `check_pair` would. When some vertex moved by `safe_shift` or more
+/// (a *hot* vertex), the list is made to cover the current swept boxes
+/// (as `gather` does: a pair outside it cannot cross) and its pairs with a
+/// hot vertex are checked exactly too. Nothing is moved, so the answer is
+/// the pass's, and the pass (which gathers the whole list) is skipped.
+fn nothing_crosses(
+    world: &World,
+    (list, vbox): (&mut Candidates, &mut Vec<Aabb>),
+    cloth: &Cloth,
+    sweeps: &Sweeps,
+) -> bool {
     let limit = sweeps.safe_shift;
-    // Written so that NaN counts as moved.
-    if !sweeps.shift.iter().all(|&s| s < limit) {
-        return false;
-    }
     let (h, eps) = (cloth.h, 1e-3 * cloth.h);
     let threshold = eps + BOUND_SLACK * h;
     let (x, xp) = (&world.state.x, cloth.x_prev);
@@ -716,7 +723,33 @@ fn nothing_crosses(world: &World, cloth: &Cloth, sweeps: &Sweeps) -> bool {
             return false;
         }
     }
-    true
+    // Written so that NaN counts as hot.
+    let hot = |i: u32| !(sweeps.shift[i as usize] < limit);
+    if sweeps.shift.len() != world.n_verts() {
+        return false;
+    }
+    if !(0..world.n_verts() as u32).any(hot) {
+        return true;
+    }
+    swept_boxes(x, xp, vbox);
+    let prims = Prims {
+        tris: cloth.tris,
+        edges: cloth.edges,
+        verts: cloth.verts,
+        fixed: &world.topo.is_fixed,
+        reach: h,
+    };
+    list.ensure(prims, vbox, x, xp, h);
+    let hot_crosses = |idx: [u32; 4], split: usize| {
+        idx.iter().any(|&i| hot(i)) && step_crossing(idx, split, xp, x, eps).is_some()
+    };
+    !list.vt.iter().any(|&[v, t]| {
+        let tv = cloth.tris[t as usize];
+        hot_crosses([v, tv[0], tv[1], tv[2]], 1)
+    }) && !list.ee.iter().any(|&[e, f]| {
+        let (e, f) = (cloth.edges[e as usize], cloth.edges[f as usize]);
+        hot_crosses([e[0], e[1], f[0], f[1]], 2)
+    })
 }
 
 /// Whether the boxes swept by primitives a and b (vertex ids; start
