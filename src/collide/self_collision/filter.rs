@@ -8,7 +8,7 @@ use rayon::prelude::*;
 use super::super::hash::Aabb;
 use super::super::narrow::{Dist, closest_on_triangle};
 use super::{CCD_MARGIN, inner_thickness, segment_gap};
-use crate::sim::vec3::{at, between, dot, norm, sub};
+use crate::sim::vec3::{add, at, between, dot, lerp, norm, scale, sub};
 
 /// A pair's cached lower bound must clear a threshold by this fraction of h
 /// before the exact distance is skipped: far above the round-off of the
@@ -34,27 +34,62 @@ const CCD: u8 = 4;
 const CLEAN: u8 = 8;
 
 /// What the filter last computed exactly for one listed pair: the distance
-/// `d` and the pair's shape relative to its first vertex (vertex–triangle:
+/// `d`, the pair's shape relative to its first vertex (vertex–triangle:
 /// the triangle's corners minus the vertex; edge–edge: p2 − p1, q1 − p1,
-/// q2 − p1). Distances do not change under a common translation and change
+/// q2 − p1) and where the closest points were (`at`: vertex–triangle, the
+/// barycentric weights of the triangle's second and third corners;
+/// edge–edge, the two segment parameters). Distances do not change under a common translation and change
 /// by at most the corners' relative displacements (vertex–triangle: the
 /// largest of the three; edge–edge: |Δ(p2 − p1)| plus the larger of the
 /// other two), so `d` minus that bounds the pair's distance now from below,
 /// in any state: a pair whose bound clears the filter's threshold is decided
 /// without its exact distance, and the cache is only refreshed when the
 /// bound gets too loose. The bound holds whatever happened in between
-/// (resets included), so the cache never has to be invalidated.
+/// (resets included), so the cache never has to be invalidated. The same
+/// points taken in a later state are a pair of points of the two
+/// primitives, so their distance bounds the pair's from above: together
+/// with the lower bound it decides a pair that is near but clear of the
+/// thickness (between h and 2h) without its exact distance.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct PairCache {
     d: f64,
     rel: [[f64; 3]; 3],
+    at: [f64; 2],
 }
 
 impl PairCache {
     pub(super) const NONE: PairCache = PairCache {
         d: f64::NEG_INFINITY,
         rel: [[0.0; 3]; 3],
+        at: [0.0; 2],
     };
+
+    /// Upper bound of a vertex–triangle pair's distance in state `x`: from
+    /// the vertex to the triangle's point at the cached weights (NaN when
+    /// not finite).
+    #[inline]
+    fn upper_vt(&self, x: &[f64], idx: [usize; 4]) -> f64 {
+        let [u, v] = self.at;
+        let a = at(x, idx[1]);
+        let q = add(
+            a,
+            add(
+                scale(between(x, idx[2], idx[1]), u),
+                scale(between(x, idx[3], idx[1]), v),
+            ),
+        );
+        norm(sub(at(x, idx[0]), q))
+    }
+
+    /// Upper bound of an edge–edge pair's distance in state `x`: between
+    /// the segments' points at the cached parameters.
+    #[inline]
+    fn upper_ee(&self, x: &[f64], idx: [usize; 4]) -> f64 {
+        let [s, r] = self.at;
+        let p = lerp(at(x, idx[0]), at(x, idx[1]), s);
+        let q = lerp(at(x, idx[2]), at(x, idx[3]), r);
+        norm(sub(p, q))
+    }
 
     /// Lower bound of a vertex–triangle pair's distance at shape `rel`
     /// (NaN or −∞ when nothing is known).
@@ -193,15 +228,15 @@ impl Filter<'_> {
         }
         let tv = self.tris[t as usize];
         let idx = [v as usize, tv[0] as usize, tv[1] as usize, tv[2] as usize];
-        let exact = |x: &[f64]| {
+        let closest = |x: &[f64]| {
             let p = at(x, idx[0]);
-            norm(sub(
-                p,
-                closest_on_triangle(p, at(x, idx[1]), at(x, idx[2]), at(x, idx[3])).1,
-            ))
+            let (w, q) = closest_on_triangle(p, at(x, idx[1]), at(x, idx[2]), at(x, idx[3]));
+            (norm(sub(p, q)), [w[1], w[2]])
         };
+        let exact = |x: &[f64]| closest(x).0;
         let h = self.h;
         let slack = CACHE_SLACK * h;
+        let h_in = inner_thickness(h);
         let shape = vt_shape(self.x, idx);
         // NaN bounds (non-finite states) take the exact path. `known` is a
         // lower bound of the distance at the end (or the distance).
@@ -209,17 +244,25 @@ impl Filter<'_> {
         // the threshold, and the exact bound is computed if that is not
         // enough below.
         let far_end = 2.0 * h + slack;
+        // `clean`: at least h_in apart at the end (the first proximity
+        // look's verdict).
         let fast = cache.clears_vt(&shape, far_end);
-        let (d_end, known) = if fast {
-            (f64::INFINITY, far_end)
+        let (d_end, known, clean) = if fast {
+            (f64::INFINITY, far_end, true)
         } else {
             let lower = cache.lower_vt(&shape);
             if lower >= far_end {
-                (f64::INFINITY, lower)
+                (f64::INFINITY, lower, true)
+            } else if let Some(upper) = (lower >= h_in + slack)
+                .then(|| cache.upper_vt(self.x, idx))
+                .filter(|&u| u < 2.0 * h - slack)
+            {
+                // Near but clear of the thickness, by both bounds.
+                (upper, lower, true)
             } else {
-                let d = exact(self.x);
-                *cache = PairCache { d, rel: shape };
-                (d, d)
+                let (d, at) = closest(self.x);
+                *cache = PairCache { d, rel: shape, at };
+                (d, d, d >= h_in)
             }
         };
         let (ccd, d_start) = if self.have_prev {
@@ -234,7 +277,7 @@ impl Filter<'_> {
         } else {
             (false, f64::NEG_INFINITY)
         };
-        let flags = filter_flags(d_end < 2.0 * h, ccd, d_end >= inner_thickness(h));
+        let flags = filter_flags(d_end < 2.0 * h, ccd, clean);
         (flags, [known, d_start])
     }
 
@@ -249,6 +292,7 @@ impl Filter<'_> {
         let idx = [ev[0] as usize, ev[1] as usize, fv[0] as usize, fv[1] as usize];
         let h = self.h;
         let slack = CACHE_SLACK * h;
+        let h_in = inner_thickness(h);
         let shape = ee_shape(self.x, idx);
         let far_end = 2.0 * h + slack;
         let fast = cache.clears_ee(&shape, far_end);
@@ -258,12 +302,23 @@ impl Filter<'_> {
             let lower = cache.lower_ee(&shape);
             if lower >= far_end {
                 (f64::INFINITY, lower, true)
+            } else if let Some(upper) = (lower >= h_in + slack)
+                .then(|| cache.upper_ee(self.x, idx))
+                .filter(|&u| u < 2.0 * h - slack)
+            {
+                // Near but clear of the thickness (so no proximity
+                // contact), by both bounds.
+                (upper, lower, true)
             } else {
                 // One closest-point query gives the distance and the contact.
                 let gap = segment_gap(self.x, idx);
                 let d = gap.d;
-                *cache = PairCache { d, rel: shape };
-                (d, d, gap.contact(inner_thickness(h), h).is_none())
+                *cache = PairCache {
+                    d,
+                    rel: shape,
+                    at: [gap.s, gap.r],
+                };
+                (d, d, gap.contact(h_in, h).is_none())
             }
         };
         let (ccd, d_start) = if self.have_prev {
@@ -419,6 +474,7 @@ mod tests {
             let cache = PairCache {
                 d: t * (0.5 + 2.0 * next()),
                 rel,
+                at: [0.0; 2],
             };
             let amp = t * next() * next();
             let moved: [[f64; 3]; 3] =
@@ -450,7 +506,68 @@ mod tests {
         let c = PairCache {
             d: 1.0,
             rel: [[0.0; 3]; 3],
+            at: [0.0; 2],
         };
         assert!(!c.clears_vt(&nan, t) && !c.clears_ee(&nan, t));
+    }
+
+    #[test]
+    fn the_cached_closest_points_bound_the_distance_from_above() {
+        // Random pairs cached at one state, measured at a moved one: the
+        // cached points give an upper bound and the cached shape a lower
+        // bound of the exact distance, and the upper bound is tight when
+        // nothing moved.
+        let mut state = 0x0f1e_2d3c_4b5a_6978u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let idx = [0, 1, 2, 3];
+        let (mut tight, mut checked) = (0, 0);
+        for round in 0..4000 {
+            let x0: Vec<f64> = (0..12).map(|_| next()).collect();
+            let amp = if round % 4 == 0 { 0.0 } else { 0.05 * next().abs() };
+            let x1: Vec<f64> = x0.iter().map(|&c| c + amp * next()).collect();
+            // Vertex–triangle.
+            let p = at(&x0, 0);
+            let (w, q) = closest_on_triangle(p, at(&x0, 1), at(&x0, 2), at(&x0, 3));
+            let vt = PairCache {
+                d: norm(sub(p, q)),
+                rel: vt_shape(&x0, idx),
+                at: [w[1], w[2]],
+            };
+            let p1 = at(&x1, 0);
+            let exact_vt = norm(sub(
+                p1,
+                closest_on_triangle(p1, at(&x1, 1), at(&x1, 2), at(&x1, 3)).1,
+            ));
+            // Edge–edge.
+            let g0 = segment_gap(&x0, idx);
+            let ee = PairCache {
+                d: g0.d,
+                rel: ee_shape(&x0, idx),
+                at: [g0.s, g0.r],
+            };
+            let exact_ee = segment_gap(&x1, idx).d;
+            for (upper, lower, exact) in [
+                (vt.upper_vt(&x1, idx), vt.lower_vt(&vt_shape(&x1, idx)), exact_vt),
+                (ee.upper_ee(&x1, idx), ee.lower_ee(&ee_shape(&x1, idx)), exact_ee),
+            ] {
+                let tol = 1e-12;
+                assert!(upper >= exact - tol, "upper {upper} below the distance {exact}");
+                assert!(lower <= exact + tol, "lower {lower} above the distance {exact}");
+                if amp == 0.0 {
+                    assert!((upper - exact).abs() <= 1e-9, "unmoved: upper {upper} vs {exact}");
+                    tight += 1;
+                }
+                checked += 1;
+            }
+        }
+        assert!(tight > 1000 && checked == 8000, "{tight} tight of {checked}");
+        // An unknown cache's points are still points of the primitives.
+        let x: Vec<f64> = (0..12).map(|k| k as f64).collect();
+        assert!(PairCache::NONE.upper_ee(&x, idx) >= segment_gap(&x, idx).d);
     }
 }
