@@ -70,20 +70,6 @@ pub(crate) struct SelfCollider {
     vt_keys: Vec<[u32; 2]>,
     ee_keys: Vec<[u32; 2]>,
     cache_scratch: Vec<PairCache>,
-    /// Per listed pair (aligned like the caches): the pair failed its last
-    /// box test and fails every test until its vertices' summed `travel`
-    /// reaches this (−∞: test it); see `Filter::box_gap`.
-    vt_expire: Vec<f64>,
-    ee_expire: Vec<f64>,
-    expire_scratch: Vec<f64>,
-    /// Per vertex: the summed moves of its swept box's faces over every
-    /// `prune` (each the largest change of a face coordinate from the
-    /// previous `prune`'s box, `prev_vbox`); per triangle and per edge, the
-    /// sum over its vertices.
-    travel: Vec<f64>,
-    tri_travel: Vec<f64>,
-    edge_travel: Vec<f64>,
-    prev_vbox: Vec<Aabb>,
     /// `list.rebuilds` when the keys were last remapped: the list is also
     /// rebuilt outside `gather` (the re-query in `impact`), and the caches
     /// must follow every rebuild.
@@ -152,13 +138,6 @@ impl SelfCollider {
             vt_keys: Vec::new(),
             ee_keys: Vec::new(),
             cache_scratch: Vec::new(),
-            vt_expire: Vec::new(),
-            ee_expire: Vec::new(),
-            expire_scratch: Vec::new(),
-            travel: Vec::new(),
-            tri_travel: Vec::new(),
-            edge_travel: Vec::new(),
-            prev_vbox: Vec::new(),
             keys_gen: u64::MAX,
             vt_flags: Vec::new(),
             ee_flags: Vec::new(),
@@ -193,7 +172,6 @@ impl SelfCollider {
     /// each pair's result depends on that pair alone, so the thread count
     /// never changes it.
     fn prune(&mut self, world: &World, have_prev: bool) {
-        self.update_travel();
         let x = &world.state.x;
         let xp = &self.x_prev;
         self.disp.clear();
@@ -208,23 +186,20 @@ impl SelfCollider {
             edge_box: &self.edge_box,
             tris: &self.tris,
             edges: &self.edges,
-            travel: &self.travel,
-            tri_travel: &self.tri_travel,
-            edge_travel: &self.edge_travel,
             h: self.h,
             have_prev,
         };
         run_chunks(
             &self.list.vt,
-            (&mut self.vt_cache, &mut self.vt_expire),
+            &mut self.vt_cache,
             (&mut self.vt_flags, &mut self.vt_dist),
-            |p, c, e| f.filter_vt(p, c, e),
+            |p, c| f.filter_vt(p, c),
         );
         run_chunks(
             &self.list.ee,
-            (&mut self.ee_cache, &mut self.ee_expire),
+            &mut self.ee_cache,
             (&mut self.ee_flags, &mut self.ee_dist),
-            |p, c, e| f.filter_ee(p, c, e),
+            |p, c| f.filter_ee(p, c),
         );
         let mut n_broad = (0, 0);
         n_broad.0 = compact(
@@ -246,40 +221,6 @@ impl SelfCollider {
         self.vt_ccd_seen.resize(self.vt.len(), 0);
         self.ee_ccd_seen.clear();
         self.ee_ccd_seen.resize(self.ee.len(), 0);
-    }
-
-    /// Adds each vertex's box move since the last `prune` to its `travel`
-    /// (the largest change of a face coordinate, NaN when not finite, which
-    /// then never clears a box test) and sums it per triangle and edge.
-    /// Without a previous box of the same shape everything starts over and
-    /// every pair is box-tested.
-    fn update_travel(&mut self) {
-        let n = self.vbox.len();
-        if self.prev_vbox.len() != n || self.travel.len() != n {
-            self.travel.clear();
-            self.travel.resize(n, 0.0);
-            self.vt_expire.fill(f64::NEG_INFINITY);
-            self.ee_expire.fill(f64::NEG_INFINITY);
-        } else {
-            for ((t, a), b) in self.travel.iter_mut().zip(&self.prev_vbox).zip(&self.vbox) {
-                let m = (0..3)
-                    .flat_map(|c| [a.min[c] - b.min[c], a.max[c] - b.max[c]])
-                    .map(f64::abs)
-                    .fold(0.0, |m, v| if v > m || v.is_nan() { v } else { m });
-                *t += m;
-            }
-        }
-        self.prev_vbox.clone_from(&self.vbox);
-        let tr = &self.travel;
-        self.tri_travel.clear();
-        self.tri_travel.extend(
-            self.tris
-                .iter()
-                .map(|t| tr[t[0] as usize] + tr[t[1] as usize] + tr[t[2] as usize]),
-        );
-        self.edge_travel.clear();
-        self.edge_travel
-            .extend(self.edges.iter().map(|e| tr[e[0] as usize] + tr[e[1] as usize]));
     }
 
     /// Broad phase: each vertex's swept box (start to end of the step); the
@@ -317,21 +258,6 @@ impl SelfCollider {
                 &mut self.ee_cache,
                 &mut self.cache_scratch,
                 PairCache::NONE,
-            );
-            let never = f64::NEG_INFINITY;
-            remap(
-                &self.vt_keys,
-                &self.list.vt,
-                &mut self.vt_expire,
-                &mut self.expire_scratch,
-                never,
-            );
-            remap(
-                &self.ee_keys,
-                &self.list.ee,
-                &mut self.ee_expire,
-                &mut self.expire_scratch,
-                never,
             );
             self.vt_keys.clone_from(&self.list.vt);
             self.ee_keys.clone_from(&self.list.ee);

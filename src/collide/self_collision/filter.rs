@@ -175,55 +175,13 @@ pub(super) struct Filter<'a> {
     pub(super) edge_box: &'a [Aabb],
     pub(super) tris: &'a [[u32; 3]],
     pub(super) edges: &'a [[u32; 2]],
-    /// `SelfCollider::travel`, `tri_travel`, `edge_travel`.
-    pub(super) travel: &'a [f64],
-    pub(super) tri_travel: &'a [f64],
-    pub(super) edge_travel: &'a [f64],
     pub(super) h: f64,
     pub(super) have_prev: bool,
 }
 
-/// Separation of two boxes that do not overlap: the largest gap between
-/// them along an axis (> 0 on the axis that separates them).
-#[inline]
-fn box_gap(a: &Aabb, b: &Aabb) -> f64 {
-    (0..3)
-        .map(|c| (a.min[c] - b.max[c]).max(b.min[c] - a.max[c]))
-        .fold(f64::NEG_INFINITY, f64::max)
-}
-
 impl Filter<'_> {
-    /// The box test of a pair with boxes `a` and `b`, whose vertices have
-    /// travelled `now` in all (`SelfCollider::travel`), told from its
-    /// `expire` while that holds. Why a skipped pair fails the test: a face
-    /// of a vertex's swept box moves by at most that vertex's travel, a
-    /// primitive's box face (the hull of its vertices' boxes, inflated by a
-    /// constant) by at most the largest of its vertices', so the gap `g`
-    /// between the two boxes shrinks by at most the pair's travel since its
-    /// test; the pair is tested again once that reaches g/2 (the other half
-    /// far above the round-off of the sums and boxes). Gaps below 10⁻⁶ h
-    /// are tested every time.
-    #[inline]
-    fn boxes_apart(&self, a: &Aabb, b: &Aabb, now: f64, expire: &mut f64) -> bool {
-        if now < *expire {
-            return true;
-        }
-        if a.overlaps(b) {
-            *expire = f64::NEG_INFINITY;
-            return false;
-        }
-        let gap = box_gap(a, b);
-        *expire = if gap > 1e-6 * self.h {
-            now + 0.5 * gap
-        } else {
-            f64::NEG_INFINITY
-        };
-        true
-    }
-
-    pub(super) fn filter_vt(&self, [v, t]: [u32; 2], cache: &mut PairCache, expire: &mut f64) -> (u8, Dist) {
-        let now = self.travel[v as usize] + self.tri_travel[t as usize];
-        if self.boxes_apart(&self.tri_box[t as usize], &self.vbox[v as usize], now, expire) {
+    pub(super) fn filter_vt(&self, [v, t]: [u32; 2], cache: &mut PairCache) -> (u8, Dist) {
+        if !self.tri_box[t as usize].overlaps(&self.vbox[v as usize]) {
             return (0, NO_DIST);
         }
         let tv = self.tris[t as usize];
@@ -281,11 +239,10 @@ impl Filter<'_> {
         (flags, [known, d_start])
     }
 
-    pub(super) fn filter_ee(&self, [e, f]: [u32; 2], cache: &mut PairCache, expire: &mut f64) -> (u8, Dist) {
-        let now = self.edge_travel[e as usize] + self.edge_travel[f as usize];
+    pub(super) fn filter_ee(&self, [e, f]: [u32; 2], cache: &mut PairCache) -> (u8, Dist) {
         let mut eb = self.edge_box[e as usize];
         eb.inflate(self.h);
-        if self.boxes_apart(&eb, &self.edge_box[f as usize], now, expire) {
+        if !eb.overlaps(&self.edge_box[f as usize]) {
             return (0, NO_DIST);
         }
         let (ev, fv) = (self.edges[e as usize], self.edges[f as usize]);
@@ -361,23 +318,22 @@ fn filter_flags(near: bool, ccd: bool, clean: bool) -> u8 {
 /// A pair the box test dropped: nothing learnt.
 const NO_DIST: Dist = [f64::NEG_INFINITY; 2];
 
-/// `(flags[k], dist[k]) = verdict(pairs[k], &mut cache[k], &mut expire[k])`
-/// for every listed pair (`dist[k]` only written for the kept ones, the
-/// only ones `compact` reads), in fixed chunks on the session's threads
-/// (each result depends on its pair alone, so the thread count cannot
-/// change it).
+/// `(flags[k], dist[k]) = verdict(pairs[k], &mut cache[k])` for every
+/// listed pair (`dist[k]` only written for the kept ones, the only ones
+/// `compact` reads), in fixed chunks on the session's threads (each result
+/// depends on its pair alone, so the thread count cannot change it).
 pub(super) fn run_chunks(
     pairs: &[[u32; 2]],
-    (cache, expire): (&mut [PairCache], &mut [f64]),
+    cache: &mut [PairCache],
     (flags, dist): (&mut Vec<u8>, &mut Vec<Dist>),
-    verdict: impl Fn([u32; 2], &mut PairCache, &mut f64) -> (u8, Dist) + Sync,
+    verdict: impl Fn([u32; 2], &mut PairCache) -> (u8, Dist) + Sync,
 ) {
     flags.clear();
     flags.resize(pairs.len(), 0);
     dist.resize(pairs.len(), NO_DIST);
-    let chunk = |p: &[[u32; 2]], (c, e): (&mut [PairCache], &mut [f64]), f: &mut [u8], d: &mut [Dist]| {
+    let chunk = |p: &[[u32; 2]], c: &mut [PairCache], f: &mut [u8], d: &mut [Dist]| {
         for k in 0..p.len() {
-            let (flag, dk) = verdict(p[k], &mut c[k], &mut e[k]);
+            let (flag, dk) = verdict(p[k], &mut c[k]);
             f[k] = flag;
             if flag & KEEP != 0 {
                 d[k] = dk;
@@ -385,15 +341,11 @@ pub(super) fn run_chunks(
         }
     };
     if pairs.len() <= FILTER_CHUNK {
-        chunk(pairs, (cache, expire), flags, dist);
+        chunk(pairs, cache, flags, dist);
     } else {
         pairs
             .par_chunks(FILTER_CHUNK)
-            .zip(
-                cache
-                    .par_chunks_mut(FILTER_CHUNK)
-                    .zip(expire.par_chunks_mut(FILTER_CHUNK)),
-            )
+            .zip(cache.par_chunks_mut(FILTER_CHUNK))
             .zip(
                 flags
                     .par_chunks_mut(FILTER_CHUNK)
