@@ -12,11 +12,12 @@
 //!    (`resolve_pair`). The set is gathered again whenever a vertex has moved
 //!    more than `s` since it was gathered, and the list itself is rebuilt when
 //!    a vertex left its reference box (`Candidates::ensure`), so no pair the
-//!    corrections bring in is missed (see `gather`). When no correction of
-//!    the sweeps moved a vertex by `Sweeps::safe_shift` (a tenth of h), only
-//!    the pairs the filter marked for the continuous check can cross, and
-//!    the first pass is decided on those alone (`nothing_crosses`), with
-//!    the same answer and without gathering the list.
+//!    corrections bring in is missed (see `gather`). A pair none of whose
+//!    vertices a correction of the sweeps moved by `Sweeps::safe_shift` (a
+//!    tenth of h) can only cross if the filter marked it for the continuous
+//!    check, so the first pass is decided on those and on the listed pairs
+//!    with a vertex moved that far (`nothing_crosses`), with the same
+//!    answer and without gathering the list.
 //! 2. **Impact zones** (Provot 1997; Bridson, Fedkiw and Anderson 2002;
 //!    Harmon et al. 2008). Pairs still crossing after the re-query passes
 //!    merge their vertices into zones (union–find). Each zone moves rigidly
@@ -723,8 +724,11 @@ fn nothing_crosses(
             return false;
         }
     }
-    // Written so that NaN counts as hot.
-    let hot = |i: u32| !(sweeps.shift[i as usize] < limit);
+    // NaN counts as hot.
+    let hot = |i: u32| {
+        let s = sweeps.shift[i as usize];
+        s >= limit || s.is_nan()
+    };
     if sweeps.shift.len() != world.n_verts() {
         return false;
     }
