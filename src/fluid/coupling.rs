@@ -419,6 +419,14 @@ impl Coupling {
     /// duration").
     fn box_trip(&self, world: &World) -> Option<Trip> {
         let (vertex, face, inside) = self.box_clearance(&world.state.x)?;
+        if !inside.is_finite() {
+            // A NaN or infinite position is a blow-up, not fabric that
+            // drifted out: say so. (The stepper checks every fabric step,
+            // so only a state set from outside the stepper gets here.)
+            return Some(Trip::NonFinite {
+                step: world.state.step,
+            });
+        }
         let margin = self.box_margin(face);
         (inside < margin).then(|| Trip::LeftFluidBox {
             step: world.state.step,

@@ -502,7 +502,7 @@ fn collision_json(c: &CollisionStats) -> Value {
 /// `step_split` of the stats: over the last ≈ 1 s window, the share of the
 /// wall time the sim thread spent stepping, and the shares of that step
 /// time in each stage (null for stages the scene does not run); the fabric
-/// step (springs, integrator, guard) is the rest.
+/// step (springs, integrator) is the rest.
 fn step_split_json(s: &StepSplit) -> Value {
     let w = &s.window;
     let share = |on: bool, v: f64| if on { json!(v) } else { Value::Null };

@@ -698,6 +698,7 @@ impl Sim {
 
     fn restart_clocks(&mut self) {
         self.meter = RateMeter::new(Instant::now(), &self.session);
+        self.stages.restart_window(Instant::now(), &self.session);
         self.reschedule();
     }
 

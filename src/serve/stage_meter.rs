@@ -216,6 +216,16 @@ impl StageMeter {
         self.step_wall = Duration::ZERO;
     }
 
+    /// Starts the open window afresh at `now` (play after a pause), so the
+    /// first window after a resume does not span the pause. Totals and the
+    /// last closed window are kept.
+    pub fn restart_window(&mut self, now: Instant, session: &Session) {
+        self.base = StageCounters::of(session);
+        self.since = now;
+        self.steps = 0;
+        self.step_wall = Duration::ZERO;
+    }
+
     /// The last closed window, if any.
     pub fn window(&self) -> Option<StageWindow> {
         self.last
@@ -285,5 +295,30 @@ mod tests {
         assert!((w.per_step(w.delta.collision.obstacle_contacts) - 2.5).abs() < 1e-12);
         let empty = StageWindow::default();
         assert_eq!((empty.self_share(), empty.per_step(5)), (0.0, 0.0));
+    }
+
+    /// A window restarted at play (after a pause) spans only the time since
+    /// the restart, not the pause.
+    #[test]
+    fn a_restarted_window_does_not_span_the_pause() {
+        let json = r#"{"name": "t", "mesh": {"kind": "grid", "size": [1, 1], "cells": [4, 4]},
+                        "material": {"k": 100, "m": 0.01}}"#;
+        let scene = crate::scene::parse_str(json, "test", std::path::Path::new(".")).expect("valid scene");
+        let session = Session::new(scene);
+        let mut m = StageMeter::new(&session);
+        let t0 = m.since;
+        // Paused for 5 s, then play: the window restarts.
+        m.restart_window(t0 + Duration::from_secs(5), &session);
+        m.stepped(10, Duration::from_millis(300));
+        m.tick(t0 + Duration::from_millis(6500), &session);
+        let w = m.window().expect("a window closed");
+        assert!((w.window_s - 1.5).abs() < 1e-9, "window {}", w.window_s);
+        assert!((w.stepping_share() - 0.2).abs() < 1e-9);
+        // Without the restart the same steps would have looked like 4.6 %.
+        let mut n = StageMeter::new(&session);
+        let t1 = n.since;
+        n.stepped(10, Duration::from_millis(300));
+        n.tick(t1 + Duration::from_millis(6500), &session);
+        assert!(n.window().unwrap().stepping_share() < 0.05);
     }
 }

@@ -90,7 +90,8 @@ export function showStats(s) {
   $('st-policy').hidden = !reason;
   const badge = $('st-stable');
   if (!s.stable) {
-    badge.textContent = 'blew up';
+    // The fluid-box stop is a deliberate stop, not an instability.
+    badge.textContent = /fluid box/.test(s.trip || '') ? 'stopped' : 'blew up';
     badge.className = 'badge bad';
     badge.title = s.trip || '';
   } else if (s.pacing === 'realtime' && s.running && !s.keeping_real_time) {

@@ -107,7 +107,6 @@ impl Plan {
     }
 }
 
-/// The fast Poisson solver's plans, eigenvalues, pivots and scratch.
 /// Least modes per rayon job in the tridiagonal sweeps along z. Each layer
 /// is a sweep of its own (2 n_z of them per solve), and a layer of the
 /// parachutes' boxes (24 × 24 to 40 × 40 modes) is microseconds of work:
@@ -116,6 +115,7 @@ impl Plan {
 /// arithmetic per element either way, so the same bits.
 const THOMAS_MIN_LEN: usize = 4096;
 
+/// The fast Poisson solver's plans, eigenvalues, pivots and scratch.
 pub(super) struct Spectral {
     n: [usize; 3],
     x: Plan,
