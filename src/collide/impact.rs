@@ -309,29 +309,8 @@ impl ImpactZones {
         cloth: &Cloth,
         moved: &[bool],
     ) -> bool {
-        let (x, xp) = (&world.state.x, cloth.x_prev);
-        swept_boxes(x, xp, &mut self.vbox);
-        let prims = Prims {
-            tris: cloth.tris,
-            edges: cloth.edges,
-            verts: cloth.verts,
-            fixed: &world.topo.is_fixed,
-            reach: cloth.h,
-        };
-        list.ensure(prims, &self.vbox, x, xp, cloth.h);
-        let eps = 1e-3 * cloth.h;
-        let crosses = |idx: [u32; 4], split: usize| {
-            idx.iter().any(|&i| moved[i as usize]) && step_crossing(idx, split, xp, x, eps).is_some()
-        };
-        let vt_clear = !list.vt.iter().any(|&[v, t]| {
-            let tv = cloth.tris[t as usize];
-            crosses([v, tv[0], tv[1], tv[2]], 1)
-        });
-        vt_clear
-            && !list.ee.iter().any(|&[e, f]| {
-                let (e, f) = (cloth.edges[e as usize], cloth.edges[f as usize]);
-                crosses([e[0], e[1], f[0], f[1]], 2)
-            })
+        cover_swept_boxes(world, list, &mut self.vbox, cloth);
+        flagged_pairs_clear(list, cloth, world, |i| moved[i as usize])
     }
 
     fn run(
@@ -411,18 +390,8 @@ impl ImpactZones {
     /// gathered one inflated by s (`regather_if_moved` checks it), that pair
     /// is still more than ε apart and cannot cross.
     fn gather(&mut self, world: &World, list: &mut Candidates, cloth: &Cloth) {
-        let x = &world.state.x;
-        let xp = cloth.x_prev;
         let h = cloth.h;
-        swept_boxes(x, xp, &mut self.vbox);
-        let prims = Prims {
-            tris: cloth.tris,
-            edges: cloth.edges,
-            verts: cloth.verts,
-            fixed: &world.topo.is_fixed,
-            reach: h,
-        };
-        list.ensure(prims, &self.vbox, x, xp, h);
+        cover_swept_boxes(world, list, &mut self.vbox, cloth);
         let pad = 2.0 * SLACK * h + 1e-3 * h;
         let vbox = &self.vbox;
         let hull = |ids: &[u32]| {
@@ -700,6 +669,9 @@ fn nothing_crosses(
     cloth: &Cloth,
     sweeps: &Sweeps,
 ) -> bool {
+    if sweeps.shift.len() != world.n_verts() {
+        return false;
+    }
     let limit = sweeps.safe_shift;
     let (h, eps) = (cloth.h, 1e-3 * cloth.h);
     let threshold = eps + BOUND_SLACK * h;
@@ -729,30 +701,47 @@ fn nothing_crosses(
         let s = sweeps.shift[i as usize];
         s >= limit || s.is_nan()
     };
-    if sweeps.shift.len() != world.n_verts() {
-        return false;
-    }
     if !(0..world.n_verts() as u32).any(hot) {
         return true;
     }
+    cover_swept_boxes(world, list, vbox, cloth);
+    flagged_pairs_clear(list, cloth, world, hot)
+}
+
+/// Makes `list` cover the boxes swept over the step (`vbox`, recomputed):
+/// a pair outside it then cannot cross.
+fn cover_swept_boxes(world: &World, list: &mut Candidates, vbox: &mut Vec<Aabb>, cloth: &Cloth) {
+    let (x, xp) = (&world.state.x, cloth.x_prev);
     swept_boxes(x, xp, vbox);
     let prims = Prims {
         tris: cloth.tris,
         edges: cloth.edges,
         verts: cloth.verts,
         fixed: &world.topo.is_fixed,
-        reach: h,
+        reach: cloth.h,
     };
-    list.ensure(prims, vbox, x, xp, h);
-    let hot_crosses = |idx: [u32; 4], split: usize| {
-        idx.iter().any(|&i| hot(i)) && step_crossing(idx, split, xp, x, eps).is_some()
+    list.ensure(prims, vbox, x, xp, cloth.h);
+}
+
+/// Whether no pair of `list` with a `flagged` vertex crosses over the step
+/// (the list covering the swept boxes: `cover_swept_boxes`).
+fn flagged_pairs_clear(
+    list: &Candidates,
+    cloth: &Cloth,
+    world: &World,
+    flagged: impl Fn(u32) -> bool,
+) -> bool {
+    let (x, xp) = (&world.state.x, cloth.x_prev);
+    let eps = 1e-3 * cloth.h;
+    let crosses = |idx: [u32; 4], split: usize| {
+        idx.iter().any(|&i| flagged(i)) && step_crossing(idx, split, xp, x, eps).is_some()
     };
     !list.vt.iter().any(|&[v, t]| {
         let tv = cloth.tris[t as usize];
-        hot_crosses([v, tv[0], tv[1], tv[2]], 1)
+        crosses([v, tv[0], tv[1], tv[2]], 1)
     }) && !list.ee.iter().any(|&[e, f]| {
         let (e, f) = (cloth.edges[e as usize], cloth.edges[f as usize]);
-        hot_crosses([e[0], e[1], f[0], f[1]], 2)
+        crosses([e[0], e[1], f[0], f[1]], 2)
     })
 }
 
