@@ -114,6 +114,23 @@ pub struct ImpactStats {
 }
 
 impl ImpactStats {
+    /// What was counted since `base` (an earlier reading), counter by
+    /// counter (`collide::counted_since`).
+    pub fn since(&self, base: &Self) -> Self {
+        let d = crate::collide::counted_since::<u64>;
+        Self {
+            requery_passes: d(self.requery_passes, base.requery_passes),
+            requery_hits: d(self.requery_hits, base.requery_hits),
+            zone_rounds: d(self.zone_rounds, base.zone_rounds),
+            zones: d(self.zones, base.zones),
+            zones_reverted: d(self.zones_reverted, base.zones_reverted),
+            zone_vertices: d(self.zone_vertices, base.zone_vertices),
+            unresolved: d(self.unresolved, base.unresolved),
+            obstacle_rechecks: d(self.obstacle_rechecks, base.obstacle_rechecks),
+            recheck_hits: d(self.recheck_hits, base.recheck_hits),
+        }
+    }
+
     fn add(&mut self, o: &ImpactStats) {
         self.requery_passes += o.requery_passes;
         self.requery_hits += o.requery_hits;

@@ -103,6 +103,32 @@ pub struct CollisionTotals {
     pub self_wall_s: f64,
 }
 
+/// `a − b` for a counter read at two times; a counter that went down (the
+/// collider was made anew in between) counts from zero.
+pub(crate) fn counted_since<T: PartialOrd + std::ops::Sub<Output = T>>(a: T, b: T) -> T {
+    if a >= b { a - b } else { a }
+}
+
+impl CollisionTotals {
+    /// What was counted since `base` (an earlier reading), counter by
+    /// counter ([`counted_since`]).
+    pub fn since(&self, base: &Self) -> Self {
+        let d = counted_since::<u64>;
+        Self {
+            applies: d(self.applies, base.applies),
+            obstacle_contacts: d(self.obstacle_contacts, base.obstacle_contacts),
+            edge_contacts: d(self.edge_contacts, base.edge_contacts),
+            face_contacts: d(self.face_contacts, base.face_contacts),
+            obstacle_sweeps: d(self.obstacle_sweeps, base.obstacle_sweeps),
+            self_contacts: d(self.self_contacts, base.self_contacts),
+            ccd_hits: d(self.ccd_hits, base.ccd_hits),
+            obstacle_repasses: d(self.obstacle_repasses, base.obstacle_repasses),
+            obstacle_wall_s: counted_since(self.obstacle_wall_s, base.obstacle_wall_s),
+            self_wall_s: counted_since(self.self_wall_s, base.self_wall_s),
+        }
+    }
+}
+
 /// The collision stage: obstacles against vertices, and the cloth against
 /// itself when enabled. Owns all its scratch.
 #[derive(Debug, Clone)]

@@ -115,31 +115,21 @@ fn collision_scalars(
         return (Vec::new(), None);
     };
     let now = (c.totals, c.self_impact().1);
-    let (t, i) = (&now.0, &now.1);
     let (bt, bi) = last.unwrap_or(now);
-    let d = |a: u64, b: u64| a.saturating_sub(b) as f64;
+    let (t, i) = (now.0.since(&bt), now.1.since(&bi));
     let mut v = vec![
-        (
-            "/collision/obstacle_contacts",
-            d(t.obstacle_contacts, bt.obstacle_contacts),
-        ),
-        ("/collision/edge_contacts", d(t.edge_contacts, bt.edge_contacts)),
-        ("/collision/face_contacts", d(t.face_contacts, bt.face_contacts)),
-        (
-            "/collision/obstacle_wall_s",
-            (t.obstacle_wall_s - bt.obstacle_wall_s).max(0.0),
-        ),
+        ("/collision/obstacle_contacts", t.obstacle_contacts as f64),
+        ("/collision/edge_contacts", t.edge_contacts as f64),
+        ("/collision/face_contacts", t.face_contacts as f64),
+        ("/collision/obstacle_wall_s", t.obstacle_wall_s),
     ];
     if c.self_collision() {
         v.extend([
-            ("/collision/self_contacts", d(t.self_contacts, bt.self_contacts)),
-            ("/collision/ccd_hits", d(t.ccd_hits, bt.ccd_hits)),
-            ("/collision/requery_hits", d(i.requery_hits, bi.requery_hits)),
-            ("/collision/zones", d(i.zones, bi.zones)),
-            (
-                "/collision/self_wall_s",
-                (t.self_wall_s - bt.self_wall_s).max(0.0),
-            ),
+            ("/collision/self_contacts", t.self_contacts as f64),
+            ("/collision/ccd_hits", t.ccd_hits as f64),
+            ("/collision/requery_hits", i.requery_hits as f64),
+            ("/collision/zones", i.zones as f64),
+            ("/collision/self_wall_s", t.self_wall_s),
         ]);
     }
     (v, Some(now))

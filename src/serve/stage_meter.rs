@@ -51,37 +51,13 @@ impl StageCounters {
     /// `self − base`, counter by counter (a counter that went down, e.g. the
     /// coupling's after a reset, counts from zero).
     pub fn since(&self, base: &StageCounters) -> StageCounters {
-        let u = |a: u64, b: u64| if a >= b { a - b } else { a };
-        let f = |a: f64, b: f64| if a >= b { a - b } else { a };
-        let (c, b) = (&self.collision, &base.collision);
-        let (i, j) = (&self.impact, &base.impact);
+        use crate::collide::counted_since;
         StageCounters {
-            collision: CollisionTotals {
-                applies: u(c.applies, b.applies),
-                obstacle_contacts: u(c.obstacle_contacts, b.obstacle_contacts),
-                edge_contacts: u(c.edge_contacts, b.edge_contacts),
-                face_contacts: u(c.face_contacts, b.face_contacts),
-                obstacle_sweeps: u(c.obstacle_sweeps, b.obstacle_sweeps),
-                self_contacts: u(c.self_contacts, b.self_contacts),
-                ccd_hits: u(c.ccd_hits, b.ccd_hits),
-                obstacle_repasses: u(c.obstacle_repasses, b.obstacle_repasses),
-                obstacle_wall_s: f(c.obstacle_wall_s, b.obstacle_wall_s),
-                self_wall_s: f(c.self_wall_s, b.self_wall_s),
-            },
-            impact: ImpactStats {
-                requery_passes: u(i.requery_passes, j.requery_passes),
-                requery_hits: u(i.requery_hits, j.requery_hits),
-                zone_rounds: u(i.zone_rounds, j.zone_rounds),
-                zones: u(i.zones, j.zones),
-                zones_reverted: u(i.zones_reverted, j.zones_reverted),
-                zone_vertices: u(i.zone_vertices, j.zone_vertices),
-                unresolved: u(i.unresolved, j.unresolved),
-                obstacle_rechecks: u(i.obstacle_rechecks, j.obstacle_rechecks),
-                recheck_hits: u(i.recheck_hits, j.recheck_hits),
-            },
-            self_rebuilds: u(self.self_rebuilds, base.self_rebuilds),
-            fluid_steps: u(self.fluid_steps, base.fluid_steps),
-            fluid_wall_s: f(self.fluid_wall_s, base.fluid_wall_s),
+            collision: self.collision.since(&base.collision),
+            impact: self.impact.since(&base.impact),
+            self_rebuilds: counted_since(self.self_rebuilds, base.self_rebuilds),
+            fluid_steps: counted_since(self.fluid_steps, base.fluid_steps),
+            fluid_wall_s: counted_since(self.fluid_wall_s, base.fluid_wall_s),
         }
     }
 
