@@ -336,7 +336,12 @@ async fn compact_frames_are_kind_2_and_within_the_error_bound() {
                 .expect("a frame")
                 .expect("open")
                 .expect("valid");
-            if let Message::Binary(bytes) = m {
+            // The frame of the stepped state: a client that connects right
+            // after the step's reply may first get the previous frame, which
+            // the relay has not replaced yet.
+            if let Message::Binary(bytes) = m
+                && u64::from_le_bytes(bytes[8..16].try_into().unwrap()) == 40
+            {
                 let _ = c.close(None).await;
                 return bytes.to_vec();
             }
