@@ -5,6 +5,7 @@ use serde::Serialize;
 
 use super::print_json;
 use crate::fluid::coupling::Coupling;
+use crate::run::collision_report::CollisionReport;
 use crate::run::headless::{ChuteSummary, RunSummary};
 use crate::run::session::Session;
 use crate::study::measure::{self, YoungsModulus};
@@ -165,82 +166,6 @@ struct FluidReport {
     viscous_iters: u64,
 }
 
-/// Scenes with a collision block: what the collision stage did over the
-/// run (sums over every step) and where its wall time went.
-#[derive(Debug, Serialize)]
-struct CollisionReport {
-    steps: u64,
-    /// Obstacle contacts resolved (vertices, edges and faces), and of
-    /// those the edge (ridge, rim) and face-interior (corner, tangent
-    /// point) contacts; sweeps of the edge and face passes.
-    obstacle_contacts: u64,
-    edge_contacts: u64,
-    face_contacts: u64,
-    obstacle_sweeps: u64,
-    /// Steps whose self-contacts sent the cloth through the obstacle pass
-    /// again.
-    obstacle_repasses: u64,
-    obstacle_wall_s: f64,
-    self_collision: bool,
-    /// Self-collision: proximity contacts, crossings caught by the
-    /// continuous check in the sweeps, rebuilds of the candidate list,
-    /// and the robust pass (exact re-query passes and the crossings they
-    /// found, impact-zone rounds, zones moved rigidly and reverted to the
-    /// start of their step, vertices in zones, crossings left unresolved).
-    self_contacts: u64,
-    ccd_hits: u64,
-    self_rebuilds: u64,
-    requery_passes: u64,
-    requery_hits: u64,
-    zone_rounds: u64,
-    zones: u64,
-    zones_reverted: u64,
-    zone_vertices: u64,
-    unresolved: u64,
-    /// Steps whose second obstacle pass moved a vertex, so the robust pass
-    /// checked the moved state again, and the crossings that check found.
-    obstacle_rechecks: u64,
-    recheck_hits: u64,
-    /// Candidate pairs of the last step: [vertex–triangle, edge–edge] from
-    /// the kept list, and after the distance filter.
-    candidates_last: [usize; 2],
-    candidates_kept_last: [usize; 2],
-    self_wall_s: f64,
-}
-
-impl CollisionReport {
-    fn new(c: &crate::collide::Collider) -> Self {
-        let t = &c.totals;
-        let (_, imp) = c.self_impact();
-        let ((vt, ee), (vt_k, ee_k)) = c.last_candidates();
-        Self {
-            steps: t.applies,
-            obstacle_contacts: t.obstacle_contacts,
-            edge_contacts: t.edge_contacts,
-            face_contacts: t.face_contacts,
-            obstacle_sweeps: t.obstacle_sweeps,
-            obstacle_repasses: t.obstacle_repasses,
-            obstacle_wall_s: t.obstacle_wall_s,
-            self_collision: c.self_collision(),
-            self_contacts: t.self_contacts,
-            ccd_hits: t.ccd_hits,
-            self_rebuilds: c.self_rebuilds(),
-            requery_passes: imp.requery_passes,
-            requery_hits: imp.requery_hits,
-            zone_rounds: imp.zone_rounds,
-            zones: imp.zones,
-            zones_reverted: imp.zones_reverted,
-            zone_vertices: imp.zone_vertices,
-            unresolved: imp.unresolved,
-            obstacle_rechecks: imp.obstacle_rechecks,
-            recheck_hits: imp.recheck_hits,
-            candidates_last: [vt, ee],
-            candidates_kept_last: [vt_k, ee_k],
-            self_wall_s: t.self_wall_s,
-        }
-    }
-}
-
 /// The Young's modulus measurement (scenes with an edge force).
 #[derive(Debug, Serialize)]
 struct YoungsReport {
@@ -357,7 +282,7 @@ impl From<&YoungsModulus> for YoungsReport {
 }
 
 fn print_collision_text(c: &crate::collide::Collider, wall_s: f64) {
-    let r = CollisionReport::new(c);
+    let r = CollisionReport::of(c);
     let share = |t: f64| if wall_s > 0.0 { 100.0 * t / wall_s } else { 0.0 };
     println!(
         "  collision: {} obstacle contacts ({} edge, {} face) in {:.2} s wall ({:.0} % of the run)",
@@ -431,7 +356,7 @@ fn run_report(session: &Session, s: &RunSummary, youngs: Option<&YoungsModulus>)
         chute: s.chute.as_ref().map(ChuteReport::new),
         canopy: s.chute.as_ref().filter(|_| has_canopy).map(CanopyReport::new),
         fluid: session.coupling.as_ref().map(FluidReport::new),
-        collision: session.collider.as_ref().map(CollisionReport::new),
+        collision: session.collider.as_ref().map(CollisionReport::of),
         youngs_modulus: youngs.map(YoungsReport::from),
         linear_solve: LinearSolveReport::new(session, s),
     }

@@ -14,8 +14,7 @@ use tokio::sync::oneshot;
 
 use crate::run::session::Session;
 use crate::scene::StepPolicy;
-use crate::serve::stage_meter::{CollisionStats, StageMeter, StepSplit};
-use crate::sim::{Diagnostics, ParamError, Params, ParamsUpdate};
+use crate::sim::{ParamError, Params, ParamsUpdate};
 
 /// Where a command's answer goes. A caller that stopped waiting (a cancelled
 /// request) has dropped its receiver; the sim thread then drops the answer.
@@ -263,67 +262,6 @@ pub enum SimError {
 #[error("the simulation thread has stopped")]
 pub struct RunnerGone;
 
-/// What `GET /api/stats` reports; refreshed by the sim thread.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Stats {
-    pub scene_gen: u32,
-    /// Simulated time, s.
-    pub time: f64,
-    pub steps: u64,
-    /// Steps per wall second over the last measuring window (0 when paused).
-    pub steps_per_second: f64,
-    /// Energies of the state at `steps`.
-    pub diag: Diagnostics,
-    /// ω_max for the current k and m, rad/s.
-    pub omega_max: f64,
-    pub dt: f64,
-    pub dt_limit: f64,
-    /// The step the simulation takes now, and why.
-    pub step_policy: StepPolicy,
-    /// False once the blow-up guard tripped (the last good state is kept).
-    pub stable: bool,
-    pub trip: Option<String>,
-    pub running: bool,
-    pub pacing: Pacing,
-    /// Simulated seconds per wall second over the last window while playing.
-    pub real_time_factor: f64,
-    /// False when real-time pacing cannot keep up with wall time.
-    pub keeping_real_time: bool,
-    /// Wall time since the runner started, s (the clock of `steps_per_second`).
-    pub uptime_s: f64,
-    /// Frames published so far (all scenes).
-    pub frames_published: u64,
-    /// Frame deadlines passed without a frame because the thread was busy
-    /// past a whole frame period (a step longer than the period, a job, the
-    /// OS), so far.
-    pub frames_missed: u64,
-    /// Largest lateness of a published frame against its deadline over the
-    /// last measuring window, s.
-    pub frame_late_max_s: f64,
-    /// Frames published later than one step after their deadline (the
-    /// schedule's own tolerance; beyond it the thread was preempted or a
-    /// step took much longer than measured), so far.
-    pub frames_late: u64,
-    /// The measured wall time of one step (chunk-averaged), s; 0 until measured.
-    pub step_cost_s: f64,
-    /// Flow slices sampled so far (0 for scenes without a fluid).
-    pub flow_slices: u64,
-    /// Wall time of the last flow-slice sample on the sim thread, s.
-    pub flow_slice_cost_s: f64,
-    /// File being recorded to, if any.
-    pub recording: Option<PathBuf>,
-    /// The last recording error, if the sink failed.
-    pub record_error: Option<String>,
-    /// Why the last recording stopped by itself (it reached its size cap).
-    pub record_stopped: Option<String>,
-    /// The collision stage since the scene was loaded or reset, and its last
-    /// window (`None`: the scene has no collision stage).
-    pub collision: Option<CollisionStats>,
-    /// Where the step's wall time went over the last window (`None` until
-    /// one closed).
-    pub step_split: Option<StepSplit>,
-}
-
 /// The step the running scene takes now: its file's policy until a PATCH
 /// changes the scheme, Δt, k or m (any of which moves ωΔt off it).
 pub(super) fn live_policy(session: &Session) -> StepPolicy {
@@ -336,42 +274,4 @@ pub(super) fn live_policy(session: &Session) -> StepPolicy {
         w.omega_max(),
         "changed live by PATCH",
     )
-}
-
-impl Stats {
-    pub(super) fn of(session: &mut Session, running: bool, pacing: Pacing) -> Self {
-        let step_policy = live_policy(session);
-        let w = &mut session.world;
-        let diag = w.diagnostics();
-        Stats {
-            scene_gen: session.scene_gen,
-            time: w.state.t,
-            steps: w.state.step,
-            steps_per_second: 0.0,
-            diag,
-            omega_max: w.omega_max(),
-            dt: w.params().dt,
-            dt_limit: w.dt_limit(),
-            step_policy,
-            stable: w.stable,
-            trip: w.trip.map(|t| t.to_string()),
-            running,
-            pacing,
-            real_time_factor: 0.0,
-            keeping_real_time: true,
-            uptime_s: 0.0,
-            frames_published: 0,
-            frames_missed: 0,
-            frame_late_max_s: 0.0,
-            frames_late: 0,
-            step_cost_s: 0.0,
-            flow_slices: 0,
-            flow_slice_cost_s: 0.0,
-            recording: None,
-            record_error: None,
-            record_stopped: None,
-            collision: StageMeter::new(session).collision(session),
-            step_split: None,
-        }
-    }
 }

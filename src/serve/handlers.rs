@@ -3,7 +3,6 @@
 //! shapes the plain-data reply into the API's JSON here, off the sim thread.
 
 use std::path::{Component, Path};
-use std::sync::atomic::Ordering;
 
 use axum::extract::State;
 use axum::http::StatusCode;
@@ -19,9 +18,9 @@ use crate::serve::auth::{Caller, Presented};
 use crate::serve::command::{Command, NewScene, ParamsReply, SceneReply};
 use crate::serve::errors::{ApiError, ApiJson};
 use crate::serve::names::{check_name, file_name};
-use crate::serve::sim_thread::{Pacing, Stats};
-use crate::serve::stage_meter::{CollisionStats, StepSplit};
-use crate::serve::{AppState, Inner, MAX_MANUAL_STEPS};
+use crate::serve::sim_thread::Pacing;
+use crate::serve::stats::{stats_json, step_policy_json};
+use crate::serve::{AppState, MAX_MANUAL_STEPS};
 use crate::sim::ParamsUpdate;
 use crate::sim::integrate::Scheme;
 
@@ -119,19 +118,6 @@ fn params_json(r: &ParamsReply) -> Value {
         "schemes": Scheme::ALL.map(|s| s.name()),
         "step_policy": step_policy_json(&r.step_policy),
         "scene_step_policy": scene_policy_json(&r.scene_policy),
-    })
-}
-
-/// `step_policy`: the scheme and ωΔt the simulation steps with, why (one
-/// line), the tolerance of scheme `"auto"` (null otherwise) and what chose
-/// it (`"auto"`, `"scene"`, `"changed"`).
-pub(super) fn step_policy_json(p: &StepPolicy) -> Value {
-    json!({
-        "scheme": p.scheme.name(),
-        "omega_dt": p.omega_dt,
-        "reason": p.reason,
-        "tolerance": p.tolerance,
-        "source": p.source,
     })
 }
 
@@ -407,115 +393,4 @@ pub(super) async fn control(
 
 pub(super) async fn stats(State(app): State<AppState>) -> Json<Value> {
     Json(stats_json(&app.0, &app.0.runner.stats()))
-}
-
-pub(super) fn stats_json(inner: &Inner, s: &Stats) -> Value {
-    let lagging = inner.lagging(inner.runner.frames().borrow().seq);
-    json!({
-        "scene_gen": s.scene_gen,
-        "time": s.time,
-        "steps": s.steps,
-        "steps_per_second": s.steps_per_second,
-        "energy": {"kinetic": s.diag.kinetic, "potential": s.diag.potential, "total": s.diag.total},
-        "energy_rel_drift": s.diag.energy_rel_drift,
-        "max_strain": s.diag.max_strain,
-        "omega_max": s.omega_max,
-        "dt": s.dt,
-        "dt_limit": s.dt_limit,
-        "omega_dt": s.omega_max * s.dt,
-        "step_policy": step_policy_json(&s.step_policy),
-        "stable": s.stable,
-        "trip": s.trip,
-        "running": s.running,
-        "pacing": s.pacing.name(),
-        "real_time_factor": s.real_time_factor,
-        "keeping_real_time": s.keeping_real_time,
-        "uptime_s": s.uptime_s,
-        "frames_published": s.frames_published,
-        "clients": inner.clients.load(Ordering::Relaxed),
-        "frames_sent": inner.frames_sent.load(Ordering::Relaxed),
-        "frames_skipped": inner.frames_skipped.load(Ordering::Relaxed),
-        "flow_slices": s.flow_slices,
-        "flow_slice_cost_s": s.flow_slice_cost_s,
-        "clients_lagging": lagging.0,
-        "max_frames_behind": lagging.1,
-        "recording": s.recording.as_deref().map(file_name),
-        "record_error": s.record_error,
-        "record_stopped": s.record_stopped,
-        "rerun_live": crate::serve::recordings::live_json(inner),
-        "collision": s.collision.as_ref().map(collision_json),
-        "step_split": s.step_split.as_ref().map(step_split_json),
-    })
-}
-
-/// `collision` of the stats: the stage's counters since the scene was
-/// loaded or reset (the names of `drape run --json`'s `collision` block) and
-/// `recent`, the last ≈ 1 s window (null until one closed).
-fn collision_json(c: &CollisionStats) -> Value {
-    let t = &c.totals.collision;
-    let i = &c.totals.impact;
-    let ((vt, ee), (vt_k, ee_k)) = c.candidates_last;
-    json!({
-        "obstacles": c.obstacles,
-        "self_collision": c.self_collision,
-        "edge_contact": c.edge_contact,
-        "steps": t.applies,
-        "contacts": c.totals.contacts(),
-        "obstacle_contacts": t.obstacle_contacts,
-        "edge_contacts": t.edge_contacts,
-        "face_contacts": t.face_contacts,
-        "obstacle_sweeps": t.obstacle_sweeps,
-        "obstacle_repasses": t.obstacle_repasses,
-        "obstacle_wall_s": t.obstacle_wall_s,
-        "self_contacts": t.self_contacts,
-        "ccd_hits": t.ccd_hits,
-        "self_rebuilds": c.totals.self_rebuilds,
-        "requery_passes": i.requery_passes,
-        "requery_hits": i.requery_hits,
-        "zone_rounds": i.zone_rounds,
-        "zones": i.zones,
-        "zones_reverted": i.zones_reverted,
-        "zone_vertices": i.zone_vertices,
-        "unresolved": i.unresolved,
-        "obstacle_rechecks": i.obstacle_rechecks,
-        "recheck_hits": i.recheck_hits,
-        "candidates_last": [vt, ee],
-        "candidates_kept_last": [vt_k, ee_k],
-        "self_wall_s": t.self_wall_s,
-        "recent": c.recent.as_ref().map(|w| {
-            let d = &w.delta.collision;
-            json!({
-                "window_s": w.window_s,
-                "steps": w.steps,
-                "contacts_per_step": w.per_step(w.delta.contacts()),
-                "obstacle_contacts_per_step": w.per_step(d.obstacle_contacts),
-                "self_contacts_per_step": w.per_step(d.self_contacts),
-                "ccd_hits_per_step": w.per_step(d.ccd_hits),
-                "share": w.obstacle_share() + w.self_share(),
-                "obstacle_share": w.obstacle_share(),
-                "self_share": w.self_share(),
-            })
-        }),
-    })
-}
-
-/// `step_split` of the stats: over the last ≈ 1 s window, the share of the
-/// wall time the sim thread spent stepping, and the shares of that step
-/// time in each stage (null for stages the scene does not run); the fabric
-/// step (springs, integrator) is the rest.
-fn step_split_json(s: &StepSplit) -> Value {
-    let w = &s.window;
-    let share = |on: bool, v: f64| if on { json!(v) } else { Value::Null };
-    let staged = w.obstacle_share() + w.self_share() + w.fluid_share();
-    json!({
-        "window_s": w.window_s,
-        "steps": w.steps,
-        "step_wall_s": w.step_wall_s,
-        "stepping_share": w.stepping_share(),
-        "collision_share": share(s.collision, w.obstacle_share() + w.self_share()),
-        "obstacle_share": share(s.collision, w.obstacle_share()),
-        "self_share": share(s.self_collision, w.self_share()),
-        "fluid_share": share(s.fluid, w.fluid_share()),
-        "fabric_share": (1.0 - staged).max(0.0),
-    })
 }

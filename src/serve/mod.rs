@@ -17,9 +17,11 @@ pub mod command;
 mod errors;
 mod handlers;
 mod names;
+mod recorder;
 mod recordings;
 pub mod sim_thread;
 pub mod stage_meter;
+pub mod stats;
 mod ws;
 
 pub use errors::ApiError;
@@ -51,9 +53,9 @@ use crate::serve::errors::json_errors;
 use crate::serve::handlers::{
     control, get_params, get_scene, health, list_scenes, patch_params, post_scene, session, stats,
 };
-use crate::serve::recordings::{download_recording, list_recordings, record};
 #[cfg(not(feature = "rerun"))]
-use crate::serve::sim_thread::NO_RERUN;
+use crate::serve::recorder::NO_RERUN;
+use crate::serve::recordings::{download_recording, list_recordings, record};
 use crate::serve::sim_thread::{Published, Runner, RunnerOptions};
 use crate::serve::ws::{broadcast_flow, broadcast_stats, relay_frames, ws_upgrade};
 

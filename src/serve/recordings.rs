@@ -5,7 +5,7 @@
 //! Live Rerun (`drape serve --rerun-connect ADDR`) is separate from these: it
 //! streams from launch to the viewer, one recording per scene, whether or
 //! not a file recording runs; its state is `rerun_live` in `GET /api/stats`
-//! ([`live_json`]).
+//! (`stats::live_json`).
 
 use axum::Json;
 use axum::extract::{Path as UrlPath, State};
@@ -21,7 +21,7 @@ use crate::serve::errors::{ApiError, ApiJson};
 use crate::serve::names::file_name;
 use crate::serve::names::{check_name, files_with_ext};
 #[cfg(not(feature = "rerun"))]
-use crate::serve::sim_thread::NO_RERUN;
+use crate::serve::recorder::NO_RERUN;
 use crate::serve::{AppState, Inner};
 
 #[derive(Debug, Deserialize)]
@@ -176,26 +176,4 @@ pub(crate) async fn start_live(
     target: LiveTarget,
 ) -> Result<LiveHandle, crate::serve::ServerError> {
     match target {}
-}
-
-/// `rerun_live` in `GET /api/stats`: `null` without `--rerun-connect`, else
-/// `{"url", "state", "error", "streams", "frames_sent", "frames_dropped"}`
-/// (`state`: connecting, streaming, unreachable, lost or closed; `error`:
-/// why it is unreachable or lost).
-pub(crate) fn live_json(inner: &Inner) -> Value {
-    #[cfg(feature = "rerun")]
-    if let Some(status) = &inner.rerun_live {
-        let r = status.report();
-        return json!({
-            "url": r.url,
-            "state": r.state.name(),
-            "error": r.error,
-            "streams": r.streams,
-            "frames_sent": r.frames_sent,
-            "frames_dropped": r.frames_dropped,
-        });
-    }
-    #[cfg(not(feature = "rerun"))]
-    let _ = &inner.rerun_live;
-    Value::Null
 }

@@ -51,11 +51,11 @@ use tokio::sync::{oneshot, watch};
 use crate::run::flow_slice::FlowSlice;
 use crate::run::frame::Frame;
 use crate::run::session::Session;
-use crate::serve::command::{
-    Command, Loaded, NewScene, ParamsReply, RecordTo, Reply, SceneInfo, SceneReply, SimClock,
-};
-pub use crate::serve::command::{Pacing, RunnerGone, SimError, Stats};
-use crate::serve::stage_meter::StageMeter;
+use crate::serve::command::{Command, Loaded, NewScene, ParamsReply, Reply, SceneInfo, SceneReply, SimClock};
+pub use crate::serve::command::{Pacing, RunnerGone, SimError};
+use crate::serve::recorder::Recorder;
+pub use crate::serve::stats::Stats;
+use crate::serve::stats::StatsMeter;
 use crate::sim::{Diagnostics, ParamError, ParamsUpdate};
 
 /// Publications per wall second in [`Pacing::Fast`], and the cap in
@@ -68,12 +68,6 @@ const COST_SMOOTHING: f64 = 0.25;
 /// Share of the time left before a deadline that a chunk of several steps
 /// is sized to fill.
 const AIM: f64 = 0.75;
-
-/// Real time counts as kept while the simulated/wall ratio stays above this.
-const REAL_TIME_TOLERANCE: f64 = 0.95;
-
-/// Window over which steps/s and the real-time factor are measured, s.
-const RATE_WINDOW_S: f64 = 0.5;
 
 /// When real-time pacing falls this far behind, the debt is dropped instead
 /// of being caught up in a burst.
@@ -175,8 +169,7 @@ impl Runner {
                 // The `Sim` is built here so that nothing it owns (a Rerun
                 // stream, later) ever has to cross threads.
                 let now = Instant::now();
-                let meter = RateMeter::new(now, &session);
-                let stages = StageMeter::new(&session);
+                let meter = StatsMeter::new(now, &session);
                 let mut sim = Sim {
                     session,
                     info,
@@ -196,19 +189,8 @@ impl Runner {
                     sched: Schedule::new(now, 0, 1.0 / MAX_PUBLISH_HZ),
                     step_cost: None,
                     since_output: 0,
-                    frames_missed: 0,
-                    frames_late: 0,
-                    late_max: 0.0,
-                    late_max_window: 0.0,
                     meter,
-                    stages,
-                    steps_per_second: 0.0,
-                    real_time_factor: 0.0,
-                    keeping_real_time: true,
-                    recording: None,
-                    record_error: None,
-                    record_stopped: None,
-                    live: None,
+                    recorder: Recorder::default(),
                     quit: false,
                 };
                 sim.reschedule();
@@ -267,24 +249,6 @@ impl Runner {
     }
 }
 
-/// Measures steps/s and simulated/wall time over a short window.
-#[derive(Debug, Clone, Copy)]
-struct RateMeter {
-    since: Instant,
-    steps0: u64,
-    sim_t0: f64,
-}
-
-impl RateMeter {
-    fn new(now: Instant, session: &Session) -> Self {
-        Self {
-            since: now,
-            steps0: session.world.state.step,
-            sim_t0: session.world.state.t,
-        }
-    }
-}
-
 /// Fixed wall-clock deadlines: frame k is due at `t0 + k·period`.
 #[derive(Debug, Clone, Copy)]
 struct Schedule {
@@ -332,19 +296,6 @@ impl Schedule {
     }
 }
 
-/// An open recording (cargo feature `rerun`).
-#[cfg(feature = "rerun")]
-struct Recording {
-    sink: crate::io::rerun::RerunSink,
-    path: PathBuf,
-    /// Stop by itself once the file is this large, bytes.
-    max_bytes: Option<u64>,
-}
-
-/// Why recording is refused in a build without Rerun.
-#[cfg(not(feature = "rerun"))]
-pub const NO_RERUN: &str = "recording is not available: this build of drape has the `rerun` feature off";
-
 /// The flow-slice output of the sim thread.
 struct FlowState {
     tx: watch::Sender<Option<Arc<FlowSlice>>>,
@@ -376,26 +327,10 @@ struct Sim {
     step_cost: Option<f64>,
     /// Steps since the last output point (guard and recording).
     since_output: u64,
-    frames_missed: u64,
-    frames_late: u64,
-    /// Largest frame lateness in the current / last measuring window, s.
-    late_max: f64,
-    late_max_window: f64,
-    meter: RateMeter,
-    /// The stages' counters and their last ≈ 1 s (`stats.collision`).
-    stages: StageMeter,
-    steps_per_second: f64,
-    real_time_factor: f64,
-    keeping_real_time: bool,
-    #[cfg(feature = "rerun")]
-    recording: Option<Recording>,
-    #[cfg(not(feature = "rerun"))]
-    recording: Option<std::convert::Infallible>,
-    record_error: Option<String>,
-    /// Why the last recording stopped by itself (its size cap), if it did.
-    record_stopped: Option<String>,
-    /// The live Rerun stream (`--rerun-connect`), beside any recording.
-    live: Option<crate::serve::command::LiveSlot>,
+    /// Rates, frame punctuality and the stages, for the stats.
+    meter: StatsMeter,
+    /// The Rerun recording and live stream.
+    recorder: Recorder,
     quit: bool,
 }
 
@@ -441,11 +376,7 @@ impl Sim {
                 }
             }
         }
-        let _ = self.finish_recording();
-        #[cfg(feature = "rerun")]
-        if let Some(l) = &mut self.live {
-            l.finish(&self.session);
-        }
+        self.recorder.close(&self.session);
     }
 
     /// Runs one command between two chunks of steps. The stats watch is
@@ -500,20 +431,16 @@ impl Sim {
                 );
             }
             Command::StartRecording(to, max_bytes, r) => {
-                let v = self.start_recording(to, max_bytes);
+                let v = self.recorder.start(&self.session, to, max_bytes);
                 answer(self, r, v);
             }
             Command::StopRecording(r) => {
-                let v = self.stop_recording();
+                let v = self.recorder.stop(&self.session);
                 answer(self, r, v);
             }
             #[cfg(feature = "rerun")]
             Command::StreamRerun(target, status, r) => {
-                self.live = Some(crate::io::rerun::LiveStream::start(
-                    target,
-                    status,
-                    &mut self.session,
-                ));
+                self.recorder.stream(target, status, &mut self.session);
                 answer(self, r, ());
             }
             Command::Clock(r) => {
@@ -600,7 +527,7 @@ impl Sim {
         let n = fit.min(wanted).min(per.saturating_sub(self.since_output).max(1));
         let t = Instant::now();
         let rep = self.session.step_n(n);
-        self.stages.stepped(rep.steps, t.elapsed());
+        self.meter.stages.stepped(rep.steps, t.elapsed());
         self.since_output += rep.steps;
         let mut good = rep.stable;
         if good && self.since_output >= per {
@@ -615,11 +542,11 @@ impl Sim {
                 Some(old) => old + COST_SMOOTHING * (c - old),
             });
         }
-        self.measure(end);
+        self.meter.measure(end, &self.session);
         if !good {
             // The guard restored the last good state: stop there.
             self.running = false;
-            self.steps_per_second = 0.0;
+            self.meter.stopped();
             self.publish_now();
             self.refresh_stats();
         }
@@ -630,7 +557,7 @@ impl Sim {
     /// time): the guard, and the frame for the recording.
     fn output_point(&mut self) {
         self.since_output = 0;
-        if self.recording.is_none() && self.live.is_none() {
+        if !self.recorder.wants_frames() {
             self.session.world.check_and_snapshot();
             return;
         }
@@ -639,22 +566,20 @@ impl Sim {
         let diag = self.session.world.check_and_diagnose();
         if self.session.world.stable {
             let frame = self.session.frame_with(diag);
-            self.record(&frame);
+            self.recorder.frame(&self.session, &frame);
         }
     }
 
     /// Publishes the frame due now and moves the schedule on.
     fn publish_due(&mut self, now: Instant) {
         let late = now.saturating_duration_since(self.sched.due()).as_secs_f64();
-        self.late_max = self.late_max.max(late);
-        if late > self.step_cost.unwrap_or(0.0) {
-            self.frames_late += 1;
-        }
         let diag = self.session.world.diagnostics();
         let frame = self.session.frame_with(diag);
         self.publish(&frame);
         self.sample_flow(false);
-        self.frames_missed += self.sched.advance_past(now);
+        let missed = self.sched.advance_past(now);
+        self.meter
+            .frame_published(late, self.step_cost.unwrap_or(0.0), missed);
         if self.pacing == Pacing::RealTime {
             let dt = self.session.world.params().dt;
             let behind = self.sched.target_step(dt).saturating_sub(frame.step) as f64 * dt;
@@ -666,20 +591,6 @@ impl Sim {
             }
         }
         self.refresh_stats_with(diag);
-    }
-
-    fn measure(&mut self, now: Instant) {
-        self.stages.tick(now, &self.session);
-        let el = now.duration_since(self.meter.since).as_secs_f64();
-        if el >= RATE_WINDOW_S {
-            let st = &self.session.world.state;
-            self.steps_per_second = (st.step.saturating_sub(self.meter.steps0)) as f64 / el;
-            self.real_time_factor = (st.t - self.meter.sim_t0) / el;
-            self.keeping_real_time = self.real_time_factor >= REAL_TIME_TOLERANCE;
-            self.meter = RateMeter::new(now, &self.session);
-            self.late_max_window = self.late_max;
-            self.late_max = 0.0;
-        }
     }
 
     /// Restarts the frame schedule from now (play, reset, a new scene or Δt)
@@ -697,8 +608,7 @@ impl Sim {
     }
 
     fn restart_clocks(&mut self) {
-        self.meter = RateMeter::new(Instant::now(), &self.session);
-        self.stages.restart_window(Instant::now(), &self.session);
+        self.meter.restart(Instant::now(), &self.session);
         self.reschedule();
     }
 
@@ -721,7 +631,7 @@ impl Sim {
     fn publish_now(&mut self) {
         let diag = self.session.world.diagnostics();
         let frame = self.session.frame_with(diag);
-        self.record(&frame);
+        self.recorder.frame(&self.session, &frame);
         self.publish(&frame);
         self.sample_flow(true);
     }
@@ -769,7 +679,7 @@ impl Sim {
             scene_gen: self.session.scene_gen,
             time: w.state.t,
             steps: w.state.step,
-            steps_per_second: if self.running { self.steps_per_second } else { 0.0 },
+            steps_per_second: self.meter.steps_per_second(self.running),
             diag,
             omega_max: w.omega_max(),
             dt: w.params().dt,
@@ -779,21 +689,21 @@ impl Sim {
             trip: self.trip_text(),
             running: self.running,
             pacing: self.pacing,
-            real_time_factor: self.real_time_factor,
-            keeping_real_time: self.keeping_real_time,
+            real_time_factor: self.meter.real_time_factor,
+            keeping_real_time: self.meter.keeping_real_time,
             uptime_s: self.started.elapsed().as_secs_f64(),
             frames_published: self.seq,
-            frames_missed: self.frames_missed,
-            frame_late_max_s: self.late_max_window.max(self.late_max),
-            frames_late: self.frames_late,
+            frames_missed: self.meter.frames_missed,
+            frame_late_max_s: self.meter.frame_late_max_s(),
+            frames_late: self.meter.frames_late,
             step_cost_s: self.step_cost.unwrap_or(0.0),
             flow_slices: self.flow.count,
             flow_slice_cost_s: self.flow.cost_s,
-            recording: self.recording_path(),
-            record_error: self.record_error.clone(),
-            record_stopped: self.record_stopped.clone(),
-            collision: self.stages.collision(&self.session),
-            step_split: self.stages.split(&self.session),
+            recording: self.recorder.path(),
+            record_error: self.recorder.error.clone(),
+            record_stopped: self.recorder.stopped.clone(),
+            collision: self.meter.stages.collision(&self.session),
+            step_split: self.meter.stages.split(&self.session),
         };
         self.stats_tx.send_replace(s);
     }
@@ -814,8 +724,7 @@ impl Sim {
         }
         if !self.running {
             self.running = true;
-            self.steps_per_second = 0.0;
-            self.keeping_real_time = true;
+            self.meter.resumed();
         }
         self.restart_clocks();
         Ok(())
@@ -823,7 +732,7 @@ impl Sim {
 
     fn pause(&mut self) {
         self.running = false;
-        self.steps_per_second = 0.0;
+        self.meter.stopped();
         self.publish_now();
     }
 
@@ -833,9 +742,20 @@ impl Sim {
             return Err(SimError::Unstable(t));
         }
         let t = Instant::now();
+        let stages = &mut self.meter.stages;
+        // Paused, the step is a window of its own (its cost, not a share
+        // averaged over the pause before it); playing, it joins the window.
+        let alone = !self.running;
+        if alone {
+            stages.restart_window(t, &self.session);
+        }
         let rep = self.session.step_n(n);
-        self.stages.stepped(rep.steps, t.elapsed());
-        self.stages.tick(Instant::now(), &self.session);
+        stages.stepped(rep.steps, t.elapsed());
+        if alone {
+            stages.close_window(Instant::now(), &self.session);
+        } else {
+            stages.tick(Instant::now(), &self.session);
+        }
         self.session.world.check_and_snapshot();
         self.since_output = 0;
         if !self.session.world.stable {
@@ -848,25 +768,15 @@ impl Sim {
     /// Back to t = 0 with the current parameters; the guard is re-armed.
     fn reset(&mut self) {
         self.session.reset();
-        self.stages = StageMeter::new(&self.session);
+        self.meter.new_scene(&self.session);
         self.restart_clocks();
         self.publish_now();
     }
 
     /// Validates and applies a parameter change between two steps.
     fn set_params(&mut self, up: &ParamsUpdate) -> Result<ParamsReply, ParamError> {
-        #[cfg_attr(not(feature = "rerun"), allow(unused_variables))]
         let p = self.session.world.apply_params(up)?;
-        #[cfg(feature = "rerun")]
-        if let Some(r) = &mut self.recording {
-            let st = &self.session.world.state;
-            r.sink.log_params(&p, st.t, st.step);
-        }
-        #[cfg(feature = "rerun")]
-        if let Some(l) = &mut self.live {
-            let st = &self.session.world.state;
-            l.log_params(&p, st.t, st.step);
-        }
+        self.recorder.params(&p, &self.session);
         // Δt sets the real-time period; the scheme and k the cost of a step.
         self.step_cost = None;
         self.reschedule();
@@ -877,116 +787,16 @@ impl Sim {
     /// recording of the old scene is finished first; returns its file.
     fn load(&mut self, new: NewScene) -> Option<PathBuf> {
         let NewScene { mut session, info } = new;
-        let finished = self.finish_recording().ok().flatten();
+        let finished = self.recorder.finish(&self.session).ok().flatten();
         session.scene_gen = self.session.scene_gen.wrapping_add(1);
         self.session = session;
         self.info = info;
-        self.stages = StageMeter::new(&self.session);
-        #[cfg(feature = "rerun")]
-        if let Some(l) = &mut self.live {
-            // A new recording in the viewer for the new scene.
-            l.restart(&self.session);
-        }
+        self.meter.new_scene(&self.session);
+        self.recorder.new_scene(&self.session);
         self.step_cost = None;
         self.restart_clocks();
         self.publish_now();
         finished
-    }
-
-    fn recording_path(&self) -> Option<PathBuf> {
-        #[cfg(feature = "rerun")]
-        {
-            self.recording.as_ref().map(|r| r.path.clone())
-        }
-        #[cfg(not(feature = "rerun"))]
-        {
-            None
-        }
-    }
-
-    /// Feeds a frame to the recording; a failing sink ends the recording and
-    /// leaves its reason in the stats (the simulation goes on).
-    fn record(&mut self, frame: &Frame) {
-        #[cfg(feature = "rerun")]
-        if let Some(l) = &mut self.live {
-            l.frame(&self.session, frame);
-        }
-        #[cfg(feature = "rerun")]
-        if let Some(r) = &mut self.recording {
-            if let Err(e) = crate::run::sink::FrameSink::frame(&mut r.sink, &self.session, frame) {
-                self.record_error = Some(e.to_string());
-                self.recording = None;
-                return;
-            }
-            // One `stat` per output frame; the writer thread lags the
-            // file by its queue, so the file may pass the cap by that much.
-            let size = std::fs::metadata(&r.path).map(|m| m.len()).unwrap_or(0);
-            if let Some(cap) = r.max_bytes
-                && size >= cap
-            {
-                let name = r.path.display().to_string();
-                if self.finish_recording().is_ok() {
-                    self.record_stopped =
-                        Some(format!("recording {name} stopped at the size cap ({cap} bytes)"));
-                }
-            }
-        }
-        #[cfg(not(feature = "rerun"))]
-        let _ = frame;
-    }
-
-    /// Finishes the open recording, if any; returns its file.
-    fn finish_recording(&mut self) -> Result<Option<PathBuf>, SimError> {
-        #[cfg(feature = "rerun")]
-        if let Some(mut r) = self.recording.take() {
-            crate::run::sink::FrameSink::finish(&mut r.sink, &self.session).map_err(|e| {
-                self.record_error = Some(e.to_string());
-                SimError::Sink(e.to_string())
-            })?;
-            return Ok(Some(r.path));
-        }
-        Ok(None)
-    }
-
-    /// Starts recording the running scene to `path` (chosen by the server,
-    /// never by a client).
-    #[cfg(feature = "rerun")]
-    fn start_recording(&mut self, to: RecordTo, max_bytes: Option<u64>) -> Result<PathBuf, SimError> {
-        if let Some(r) = &self.recording {
-            return Err(SimError::AlreadyRecording(r.path.display().to_string()));
-        }
-        let path = match to {
-            RecordTo::File(path) => path,
-            RecordTo::Folder(dir) => crate::serve::names::recording_path(&dir, &self.session.scene.name),
-        };
-        let mut sink = crate::io::rerun::RerunSink::create(&path, &self.session)
-            .map_err(|e| SimError::Sink(e.to_string()))?;
-        let st = &self.session.world.state;
-        sink.log_params(&self.session.world.params(), st.t, st.step);
-        self.record_error = None;
-        self.record_stopped = None;
-        self.recording = Some(Recording {
-            sink,
-            path: path.clone(),
-            max_bytes,
-        });
-        Ok(path)
-    }
-
-    /// Stops the recording and flushes its file.
-    #[cfg(feature = "rerun")]
-    fn stop_recording(&mut self) -> Result<PathBuf, SimError> {
-        self.finish_recording()?.ok_or(SimError::NotRecording)
-    }
-
-    #[cfg(not(feature = "rerun"))]
-    fn start_recording(&mut self, _to: RecordTo, _max_bytes: Option<u64>) -> Result<PathBuf, SimError> {
-        Err(SimError::Sink(NO_RERUN.into()))
-    }
-
-    #[cfg(not(feature = "rerun"))]
-    fn stop_recording(&mut self) -> Result<PathBuf, SimError> {
-        Err(SimError::Sink(NO_RERUN.into()))
     }
 }
 

@@ -174,9 +174,17 @@ impl StageMeter {
     /// step (a paused scene keeps its last window).
     pub fn tick(&mut self, now: Instant, session: &Session) {
         let el = now.saturating_duration_since(self.since).as_secs_f64();
-        if el < STAGE_WINDOW_S {
-            return;
+        if el >= STAGE_WINDOW_S {
+            self.close_window(now, session);
         }
+    }
+
+    /// Closes the open window at `now`, however short, if it holds a step,
+    /// and opens the next. A manual step while paused does this (after
+    /// [`StageMeter::restart_window`] at its start), so its window is that
+    /// step alone: its own cost, not a share averaged over the pause.
+    pub fn close_window(&mut self, now: Instant, session: &Session) {
+        let el = now.saturating_duration_since(self.since).as_secs_f64();
         let counters = StageCounters::of(session);
         if self.steps > 0 {
             self.last = Some(StageWindow {
@@ -296,5 +304,40 @@ mod tests {
         n.stepped(10, Duration::from_millis(300));
         n.tick(t1 + Duration::from_millis(6500), &session);
         assert!(n.window().unwrap().stepping_share() < 0.05);
+    }
+
+    /// A manual step while paused reports its own cost: its window starts
+    /// at the step and closes at its end, however short, so the pause
+    /// before it is not averaged in (the sim thread's `step` does this).
+    #[test]
+    fn a_manual_step_while_paused_is_its_own_window() {
+        let json = r#"{"name": "t", "mesh": {"kind": "grid", "size": [1, 1], "cells": [4, 4]},
+                        "material": {"k": 100, "m": 0.01}}"#;
+        let scene = crate::scene::parse_str(json, "test", std::path::Path::new(".")).expect("valid scene");
+        let mut session = Session::new(scene);
+        let mut m = StageMeter::new(&session);
+        let t0 = m.since;
+        // Paused for 5 s, then a manual step of 20 steps that takes 40 ms,
+        // of which 38 ms inside `step_n`.
+        let start = t0 + Duration::from_secs(5);
+        m.restart_window(start, &session);
+        let taken = session.step_n(20).steps;
+        m.stepped(taken, Duration::from_millis(38));
+        m.close_window(start + Duration::from_millis(40), &session);
+        let w = m.window().expect("the step closed a window");
+        assert_eq!(w.steps, 20);
+        assert!((w.window_s - 0.040).abs() < 1e-9, "window {}", w.window_s);
+        assert!((w.stepping_share() - 0.95).abs() < 1e-9, "{}", w.stepping_share());
+        // A second step after another pause replaces it with its own.
+        let start = start + Duration::from_secs(3);
+        m.restart_window(start, &session);
+        let taken = session.step_n(5).steps;
+        m.stepped(taken, Duration::from_millis(10));
+        m.close_window(start + Duration::from_millis(10), &session);
+        let w = m.window().unwrap();
+        assert_eq!((w.steps, w.stepping_share()), (5, 1.0));
+        // Closing a window without a step keeps the last one.
+        m.close_window(start + Duration::from_secs(9), &session);
+        assert_eq!(m.window().unwrap().steps, 5);
     }
 }

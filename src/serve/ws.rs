@@ -18,8 +18,8 @@ use tokio::sync::watch;
 
 use crate::run::flow_slice::FlowSlice;
 use crate::serve::errors::ApiError;
-use crate::serve::handlers::stats_json;
 use crate::serve::sim_thread::{Published, Runner};
+use crate::serve::stats::stats_json;
 use crate::serve::{AppState, STATS_PERIOD};
 
 /// Which frame kind a client asked for (`/ws?frame=f32|compact`).

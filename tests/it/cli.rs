@@ -1,6 +1,6 @@
 //! The command line and the scene files, end to end through the real binary.
 
-use crate::common::{drape, drape_json as run_json, repo};
+use crate::common::{COLLISION_FIELDS, drape, drape_json as run_json, keys, repo};
 use std::path::{Path, PathBuf};
 
 fn tmpdir(tag: &str) -> PathBuf {
@@ -112,6 +112,9 @@ fn run_json_reports_what_the_collision_stage_did() {
     // The cloth reaches the sphere (1.5 cm below it) after about 46 steps.
     let v = run_json(&["run", "scenes/sphere_drape.json", "--steps", "120", "--json"]);
     let c = &v["collision"];
+    // The block's fields, no more, no fewer (the server's `collision` has
+    // the same ones, from the same struct).
+    assert_eq!(keys(c), COLLISION_FIELDS, "{c}");
     let n = |k: &str| {
         c[k].as_f64()
             .unwrap_or_else(|| panic!("collision.{k} missing or not a number: {c}"))

@@ -1,6 +1,8 @@
 //! The collision stage's report in the live server (issue 15, items 4 and
 //! 7): `GET /api/stats` → `collision` (the stage's counters since the scene
-//! was loaded or reset, and the last ≈ 1 s window) and `step_split` (where
+//! was loaded or reset, with the fields of `drape run --json`'s block, and
+//! the last window: ≈ 1 s while playing, a manual step's own while paused)
+//! and `step_split` (where
 //! the step's wall time went), the same in the WebSocket stats message,
 //! null for a scene without a collision stage, and unchanged by bad input.
 
@@ -12,80 +14,22 @@ use serde_json::{Value, json};
 use tokio_tungstenite::tungstenite::Message;
 
 use drape::run::session::Session;
-use drape::serve::sim_thread::{Pacing, RunnerOptions};
-use drape::serve::{self, Config, Server};
+use drape::serve::sim_thread::Pacing;
 
-use crate::common::repo;
+use crate::common::{COLLISION_FIELDS, LIVE_COLLISION_EXTRAS, TestServer, keys, repo};
 
-struct Served {
-    server: Server,
-    base: String,
-    http: reqwest::Client,
-    recordings: std::path::PathBuf,
-}
-
-impl Served {
-    async fn start(scene: &str, running: bool) -> Self {
-        let mut cfg = Config::new(
-            repo().join("scenes"),
-            repo().join("scenes").join(format!("{scene}.json")),
-        );
-        cfg.runner = RunnerOptions {
-            running,
-            pacing: Pacing::RealTime,
-        };
-        let recordings = std::env::temp_dir().join(format!(
-            "drape-serve-collision-{scene}-{running}-{}",
-            std::process::id()
-        ));
-        cfg.recordings_dir = recordings.clone();
-        let server = serve::spawn(cfg).await.expect("server starts");
-        let base = format!("http://{}", server.addr);
-        Self {
-            server,
-            base,
-            http: reqwest::Client::new(),
-            recordings,
-        }
-    }
-
-    async fn stats(&self) -> Value {
-        let r = self
-            .http
-            .get(format!("{}/api/stats", self.base))
-            .send()
-            .await
-            .expect("GET");
-        assert_eq!(r.status(), StatusCode::OK);
-        r.json().await.expect("JSON")
-    }
-
-    async fn post(&self, path: &str, body: Value) -> (StatusCode, Value) {
-        let r = self
-            .http
-            .post(format!("{}{path}", self.base))
-            .json(&body)
-            .send()
-            .await
-            .expect("POST");
-        let status = r.status();
-        (status, r.json().await.expect("JSON"))
-    }
-
-    /// Manual steps; the answer is the stats after them.
-    async fn step(&self, n: u64) -> Value {
-        let (s, v) = self
-            .post("/api/control", json!({"action": "step", "steps": n}))
-            .await;
-        assert_eq!(s, StatusCode::OK, "{v}");
-        v
-    }
-
-    async fn stop(self) {
-        self.server.shutdown().await.expect("clean shutdown");
-        let _ = std::fs::remove_dir_all(&self.recordings);
-    }
-}
+/// The fields of `collision.recent`.
+const RECENT_FIELDS: &[&str] = &[
+    "ccd_hits_per_step",
+    "contacts_per_step",
+    "obstacle_contacts_per_step",
+    "obstacle_share",
+    "self_contacts_per_step",
+    "self_share",
+    "share",
+    "steps",
+    "window_s",
+];
 
 fn u(v: &Value, key: &str) -> u64 {
     v[key]
@@ -111,9 +55,18 @@ fn headless_totals(scene: &str, n: u64) -> [u64; 3] {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn stats_report_the_collision_stage_growing_for_fold_and_null_for_drum() {
-    let h = Served::start("fold", false).await;
+    let h = TestServer::paused("fold").await;
     let s0 = h.stats().await;
     let c0 = &s0["collision"];
+    // The fields of `drape run --json`'s collision block (the same struct)
+    // and the server's own beside them, no more, no fewer.
+    let mut want: Vec<&str> = COLLISION_FIELDS
+        .iter()
+        .chain(LIVE_COLLISION_EXTRAS)
+        .copied()
+        .collect();
+    want.sort();
+    assert_eq!(keys(c0), want, "{c0}");
     assert_eq!(c0["self_collision"], true, "{c0}");
     assert_eq!((u(c0, "obstacles"), u(c0, "steps"), u(c0, "contacts")), (1, 0, 0));
     assert_eq!(c0["recent"], Value::Null, "no window closed yet");
@@ -140,26 +93,23 @@ async fn stats_report_the_collision_stage_growing_for_fold_and_null_for_drum() {
         "{ca}"
     );
 
-    // A second window's worth: the totals grow, and once ≥ 1 s of wall
-    // time passed a step closes the window, its rates those of its steps.
-    tokio::time::sleep(Duration::from_millis(1100)).await;
+    // Paused, a manual step is a window of its own (its cost, not a share
+    // averaged over the pause before it), however short.
+    let ra = &ca["recent"];
+    assert_eq!(keys(ra), RECENT_FIELDS, "{ra}");
+    assert_eq!(u(ra, "steps"), 150, "{ra}");
+
+    // A second step: the totals grow; the window is that step alone, its
+    // rates those of its steps.
     let b = h.step(150).await;
     let cb = &b["collision"];
     assert_eq!(u(cb, "steps"), 300);
     assert!(u(cb, "obstacle_contacts") > u(ca, "obstacle_contacts"), "{cb}");
     assert!(f(cb, "self_wall_s") > f(ca, "self_wall_s"));
     let r = &cb["recent"];
-    // The window holds both step commands, or only the second when the
-    // first came over a second after the start (a slow machine) and closed
-    // a window of its own.
-    let (in_window, before) = if ca["recent"].is_null() {
-        (300, 0)
-    } else {
-        (150, u(ca, "contacts"))
-    };
+    let in_window = 150;
     assert_eq!(u(r, "steps"), in_window, "{r}");
-    assert!(f(r, "window_s") >= 1.0, "{r}");
-    let per = (u(cb, "contacts") - before) as f64 / in_window as f64;
+    let per = (u(cb, "contacts") - u(ca, "contacts")) as f64 / in_window as f64;
     assert!(
         (f(r, "contacts_per_step") - per).abs() <= 1e-9 * per.max(1.0),
         "{r}"
@@ -172,6 +122,11 @@ async fn stats_report_the_collision_stage_growing_for_fold_and_null_for_drum() {
     assert_eq!(u(sp, "steps"), in_window);
     assert_eq!(sp["collision_share"], r["share"]);
     assert_eq!(sp["fluid_share"], Value::Null);
+    // The window spans the step only: the thread stepped nearly all of it
+    // (the rest is reading the clock and the counters).
+    let busy = f(sp, "stepping_share");
+    assert!(busy > 0.5 && busy <= 1.0, "{sp}");
+    assert!(f(sp, "window_s") < f(sp, "step_wall_s") + 0.5, "{sp}");
     let fabric = f(sp, "fabric_share");
     assert!((fabric + share - 1.0).abs() < 1e-9 || fabric == 0.0, "{sp}");
     // GET /api/stats says the same as the control answer.
@@ -191,9 +146,7 @@ async fn stats_report_the_collision_stage_growing_for_fold_and_null_for_drum() {
     assert_eq!(h.stats().await["collision"], *cb);
 
     // The WebSocket stats message carries the same object.
-    let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{}/ws", h.server.addr))
-        .await
-        .expect("WebSocket connects");
+    let mut ws = h.ws("/ws").await;
     let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
     let msg = loop {
         let m = tokio::time::timeout_at(deadline, ws.next())
@@ -225,7 +178,6 @@ async fn stats_report_the_collision_stage_growing_for_fold_and_null_for_drum() {
     let (st, v) = h.post("/api/scene", json!({"name": "drum"})).await;
     assert_eq!(st, StatusCode::OK, "{v}");
     assert_eq!(h.stats().await["collision"], Value::Null);
-    tokio::time::sleep(Duration::from_millis(1100)).await;
     let d = h.step(20).await;
     assert_eq!(d["collision"], Value::Null);
     let sp = &d["step_split"];
@@ -257,7 +209,7 @@ fn cloth_on_ball() -> Value {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_playing_scene_reports_its_recent_contact_rate_and_shares() {
-    let h = Served::start("drum", true).await;
+    let h = TestServer::start("drum", true, Pacing::RealTime).await;
     let (st, v) = h.post("/api/scene", json!({"scene": cloth_on_ball()})).await;
     assert_eq!(st, StatusCode::OK, "{v}");
     let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
@@ -275,6 +227,7 @@ async fn a_playing_scene_reports_its_recent_contact_rate_and_shares() {
     let c = &s["collision"];
     assert_eq!(c["self_collision"], false);
     let r = &c["recent"];
+    assert_eq!(keys(r), RECENT_FIELDS, "{r}");
     assert!(u(r, "steps") > 0 && f(r, "window_s") >= 1.0, "{r}");
     assert!(f(r, "obstacle_contacts_per_step") > 0.0, "{r}");
     assert_eq!(f(r, "self_contacts_per_step"), 0.0);

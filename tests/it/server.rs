@@ -4,131 +4,25 @@
 //! test can drive the simulation by manual steps instead of waiting.
 
 use std::net::SocketAddr;
-use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Duration;
 
 use futures_util::StreamExt;
 use reqwest::StatusCode;
 use serde_json::{Value, json};
 use tokio::net::TcpStream;
+use tokio_tungstenite::MaybeTlsStream;
 use tokio_tungstenite::tungstenite::Message;
-use tokio_tungstenite::{MaybeTlsStream, WebSocketStream};
 
 use drape::run::frame::{self, Decoded};
+use drape::serve;
 use drape::serve::command::Command;
-use drape::serve::sim_thread::{Pacing, RunnerOptions};
-use drape::serve::{self, Config, Server};
+use drape::serve::sim_thread::Pacing;
+
+use crate::common::{TestServer, Ws, json_of, repo};
 
 /// Timing-sensitive tests take this exclusively; the others share it, so the
 /// stalled-client measurement does not compete with other test servers.
 static MACHINE: tokio::sync::RwLock<()> = tokio::sync::RwLock::const_new(());
-
-fn root() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn scratch_dir(tag: &str) -> PathBuf {
-    static N: AtomicUsize = AtomicUsize::new(0);
-    let d = std::env::temp_dir().join(format!(
-        "drape-server-test-{}-{tag}-{}",
-        std::process::id(),
-        N.fetch_add(1, Ordering::Relaxed)
-    ));
-    let _ = std::fs::remove_dir_all(&d);
-    d
-}
-
-struct Harness {
-    server: Server,
-    base: String,
-    http: reqwest::Client,
-    recordings: PathBuf,
-}
-
-impl Harness {
-    async fn start(scene: &str, running: bool, pacing: Pacing) -> Self {
-        let mut cfg = Config::new(
-            root().join("scenes"),
-            root().join("scenes").join(format!("{scene}.json")),
-        );
-        cfg.runner = RunnerOptions { running, pacing };
-        cfg.recordings_dir = scratch_dir("rec");
-        let recordings = cfg.recordings_dir.clone();
-        let server = serve::spawn(cfg).await.expect("server starts");
-        let base = format!("http://{}", server.addr);
-        Self {
-            server,
-            base,
-            http: reqwest::Client::new(),
-            recordings,
-        }
-    }
-
-    /// Paused drum: manual stepping only.
-    async fn paused() -> Self {
-        Self::start("drum", false, Pacing::RealTime).await
-    }
-
-    fn addr(&self) -> SocketAddr {
-        self.server.addr
-    }
-
-    async fn get(&self, path: &str) -> (StatusCode, Value) {
-        let r = self
-            .http
-            .get(format!("{}{path}", self.base))
-            .send()
-            .await
-            .expect("GET");
-        let status = r.status();
-        (status, r.json().await.expect("JSON answer"))
-    }
-
-    async fn send(&self, method: reqwest::Method, path: &str, body: Value) -> (StatusCode, Value) {
-        let r = self
-            .http
-            .request(method, format!("{}{path}", self.base))
-            .json(&body)
-            .send()
-            .await
-            .expect("request");
-        let status = r.status();
-        (status, r.json().await.expect("JSON answer"))
-    }
-
-    async fn post(&self, path: &str, body: Value) -> (StatusCode, Value) {
-        self.send(reqwest::Method::POST, path, body).await
-    }
-
-    async fn patch(&self, body: Value) -> (StatusCode, Value) {
-        self.send(reqwest::Method::PATCH, "/api/params", body).await
-    }
-
-    async fn control(&self, body: Value) -> Value {
-        let (s, v) = self.post("/api/control", body).await;
-        assert_eq!(s, StatusCode::OK, "{v}");
-        v
-    }
-
-    async fn step(&self, n: u64) -> Value {
-        self.control(json!({"action": "step", "steps": n})).await
-    }
-
-    async fn ws(&self) -> Ws {
-        let (ws, _) = tokio_tungstenite::connect_async(format!("ws://{}/ws", self.addr()))
-            .await
-            .expect("WebSocket connects");
-        ws
-    }
-
-    async fn stop(self) {
-        self.server.shutdown().await.expect("clean shutdown");
-        let _ = std::fs::remove_dir_all(&self.recordings);
-    }
-}
-
-type Ws = WebSocketStream<MaybeTlsStream<TcpStream>>;
 
 /// The next binary message, decoded and checked against the byte contract;
 /// text messages are collected into `texts`.
@@ -165,7 +59,7 @@ async fn frame_where(ws: &mut Ws, pred: impl Fn(&Decoded) -> bool) -> Decoded {
 }
 
 fn n_verts_of(scene: &str) -> usize {
-    let s = drape::scene::load(&root().join("scenes").join(format!("{scene}.json"))).unwrap();
+    let s = drape::scene::load(&repo().join("scenes").join(format!("{scene}.json"))).unwrap();
     s.mesh.n_verts()
 }
 
@@ -184,7 +78,7 @@ fn small_grid(name: &str) -> Value {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn health_and_scene_list() {
     let _g = MACHINE.read().await;
-    let h = Harness::paused().await;
+    let h = TestServer::paused("drum").await;
     assert_eq!(
         h.get("/api/health").await,
         (StatusCode::OK, json!({"status": "ok"}))
@@ -213,9 +107,9 @@ async fn health_and_scene_list() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn frames_follow_the_byte_contract_and_move() {
     let _g = MACHINE.read().await;
-    let h = Harness::paused().await;
+    let h = TestServer::paused("drum").await;
     let n = n_verts_of("drum");
-    let mut ws = h.ws().await;
+    let mut ws = h.ws("/ws").await;
     // A new client gets the current frame right away.
     let (bytes, first) = next_frame_with(&mut ws, &mut Vec::new()).await;
     assert_eq!(u32::from_le_bytes(bytes[0..4].try_into().unwrap()), 1, "kind");
@@ -274,8 +168,8 @@ async fn frames_follow_the_byte_contract_and_move() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn load_by_name_and_inline() {
     let _g = MACHINE.read().await;
-    let h = Harness::paused().await;
-    let mut ws = h.ws().await;
+    let h = TestServer::paused("drum").await;
+    let mut ws = h.ws("/ws").await;
     next_frame(&mut ws).await;
 
     let (s, v) = h.post("/api/scene", json!({"name": "hanging"})).await;
@@ -324,7 +218,7 @@ async fn load_by_name_and_inline() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_scenes_are_refused_and_the_running_one_kept() {
     let _g = MACHINE.read().await;
-    let h = Harness::paused().await;
+    let h = TestServer::paused("drum").await;
     h.step(5).await;
 
     // Unknown name: 404.
@@ -404,8 +298,8 @@ async fn bad_scenes_are_refused_and_the_running_one_kept() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn each_parameter_change_takes_effect() {
     let _g = MACHINE.read().await;
-    let h = Harness::paused().await;
-    let mut ws = h.ws().await;
+    let h = TestServer::paused("drum").await;
+    let mut ws = h.ws("/ws").await;
     next_frame(&mut ws).await;
     let (_, p0) = h.get("/api/params").await;
     for key in ["k", "m", "kappa", "dt", "scheme", "omega_max", "dt_limit"] {
@@ -480,7 +374,7 @@ async fn each_parameter_change_takes_effect() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_invalid_value_is_a_422_and_changes_nothing() {
     let _g = MACHINE.read().await;
-    let h = Harness::paused().await;
+    let h = TestServer::paused("drum").await;
     h.step(3).await;
     let (_, before) = h.get("/api/params").await;
     let limit = before["dt_limit"].as_f64().unwrap();
@@ -508,16 +402,9 @@ async fn every_invalid_value_is_a_422_and_changes_nothing() {
         (r#"{"k": 1e7}"#, "dt"),
     ];
     for (body, field) in cases {
-        let r = h
-            .http
-            .patch(format!("{}/api/params", h.base))
-            .header("content-type", "application/json")
-            .body(body)
-            .send()
-            .await
-            .unwrap();
-        assert_eq!(r.status(), StatusCode::UNPROCESSABLE_ENTITY, "{body}");
-        let v: Value = r.json().await.unwrap();
+        let req = h.http.patch(h.url("/api/params"));
+        let (s, v) = json_of(req.header("content-type", "application/json").body(body)).await;
+        assert_eq!(s, StatusCode::UNPROCESSABLE_ENTITY, "{body}");
         let msg = v["error"].as_str().unwrap();
         assert!(msg.contains(field), "{body}: {msg}");
     }
@@ -536,19 +423,13 @@ async fn every_invalid_value_is_a_422_and_changes_nothing() {
     h.patch(json!({"dt": before["dt"]})).await;
 
     // Malformed JSON is a 400; a wrong content type a 415; all JSON errors.
+    let req = h.http.patch(h.url("/api/params"));
+    let (s, v) = json_of(req.header("content-type", "application/json").body("{\"k\": ")).await;
+    assert_eq!(s, StatusCode::BAD_REQUEST);
+    assert!(v["error"].is_string());
     let r = h
         .http
-        .patch(format!("{}/api/params", h.base))
-        .header("content-type", "application/json")
-        .body("{\"k\": ")
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status(), StatusCode::BAD_REQUEST);
-    assert!(r.json::<Value>().await.unwrap()["error"].is_string());
-    let r = h
-        .http
-        .patch(format!("{}/api/params", h.base))
+        .patch(h.url("/api/params"))
         .header("content-type", "text/plain")
         .body("{}")
         .send()
@@ -580,31 +461,20 @@ async fn every_invalid_value_is_a_422_and_changes_nothing() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn body_limit_and_method_errors_are_json() {
     let _g = MACHINE.read().await;
-    let h = Harness::paused().await;
+    let h = TestServer::paused("drum").await;
     let big = format!("{{\"name\": \"{}\"}}", "x".repeat(serve::BODY_LIMIT + 10));
-    let r = h
-        .http
-        .post(format!("{}/api/scene", h.base))
-        .header("content-type", "application/json")
-        .body(big)
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status(), StatusCode::PAYLOAD_TOO_LARGE);
-    assert!(r.json::<Value>().await.unwrap()["error"].is_string());
+    let req = h.http.post(h.url("/api/scene"));
+    let (s, v) = json_of(req.header("content-type", "application/json").body(big)).await;
+    assert_eq!(s, StatusCode::PAYLOAD_TOO_LARGE);
+    assert!(v["error"].is_string());
     // Without a Content-Length (chunked) the limit holds while reading.
     let (status, body) = chunked_post(h.addr(), "/api/control", serve::BODY_LIMIT + 4096).await;
     assert_eq!(status, 413, "{body}");
     assert!(body.contains("\"error\""), "{body}");
 
-    let r = h
-        .http
-        .delete(format!("{}/api/params", h.base))
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status(), StatusCode::METHOD_NOT_ALLOWED);
-    assert!(r.json::<Value>().await.unwrap()["error"].is_string());
+    let (s, v) = json_of(h.http.delete(h.url("/api/params"))).await;
+    assert_eq!(s, StatusCode::METHOD_NOT_ALLOWED);
+    assert!(v["error"].is_string());
     assert_eq!(h.get("/api/health").await.0, StatusCode::OK);
     h.stop().await;
 }
@@ -612,7 +482,7 @@ async fn body_limit_and_method_errors_are_json() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn recordings_names_are_checked() {
     let _g = MACHINE.read().await;
-    let h = Harness::paused().await;
+    let h = TestServer::paused("drum").await;
     let (s, list) = h.get("/api/recordings").await;
     assert_eq!(s, StatusCode::OK);
     assert_eq!(list, json!([]));
@@ -625,7 +495,7 @@ async fn recordings_names_are_checked() {
     ] {
         let r = h
             .http
-            .get(format!("{}/api/recordings/{name}", h.base))
+            .get(h.url(&format!("/api/recordings/{name}")))
             .send()
             .await
             .unwrap();
@@ -653,7 +523,7 @@ async fn recordings_names_are_checked() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn recording_start_stop_list_download() {
     let _g = MACHINE.read().await;
-    let h = Harness::paused().await;
+    let h = TestServer::paused("drum").await;
     let (s, v) = h.post("/api/record", json!({"action": "stop"})).await;
     assert_eq!(s, StatusCode::CONFLICT, "{v}");
     let (s, v) = h.post("/api/record", json!({"action": "start"})).await;
@@ -674,14 +544,17 @@ async fn recording_start_stop_list_download() {
     assert!(list[0]["bytes"].as_u64().unwrap() > 0);
     let r = h
         .http
-        .get(format!("{}/api/recordings/{file}", h.base))
+        .get(h.url(&format!("/api/recordings/{file}")))
         .send()
         .await
         .unwrap();
     assert_eq!(r.status(), StatusCode::OK);
     let bytes = r.bytes().await.unwrap();
     assert_eq!(bytes.len() as u64, list[0]["bytes"].as_u64().unwrap());
-    assert_eq!(bytes, std::fs::read(h.recordings.join(&file)).unwrap());
+    assert_eq!(
+        bytes,
+        std::fs::read(h.recordings.as_ref().unwrap().join(&file)).unwrap()
+    );
     h.stop().await;
 }
 
@@ -689,7 +562,7 @@ async fn recording_start_stop_list_download() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn recording_without_the_feature_says_so() {
     let _g = MACHINE.read().await;
-    let h = Harness::paused().await;
+    let h = TestServer::paused("drum").await;
     let (s, v) = h.post("/api/record", json!({"action": "start"})).await;
     assert_eq!(s, StatusCode::NOT_FOUND);
     assert!(v["error"].as_str().unwrap().contains("rerun"), "{v}");
@@ -756,8 +629,13 @@ struct SimSample {
     wait_ns: u64,
 }
 
-async fn sim_sample(h: &Harness) -> SimSample {
-    let c = h.server.runner.request(Command::Clock).await.expect("sim thread");
+async fn sim_sample(h: &TestServer) -> SimSample {
+    let c = h
+        .server()
+        .runner
+        .request(Command::Clock)
+        .await
+        .expect("sim thread");
     let (run_ns, wait_ns) = c.sched_ns.expect("/proc/thread-self/schedstat (Linux)");
     SimSample {
         steps: c.steps,
@@ -796,7 +674,7 @@ fn window(a: SimSample, b: SimSample) -> Window {
 }
 
 /// Both servers measured over the same wall window.
-async fn windows(servers: [&Harness; 2], len: Duration) -> [Window; 2] {
+async fn windows(servers: [&TestServer; 2], len: Duration) -> [Window; 2] {
     let (a0, a1) = tokio::join!(sim_sample(servers[0]), sim_sample(servers[1]));
     tokio::time::sleep(len).await;
     let (b0, b1) = tokio::join!(sim_sample(servers[0]), sim_sample(servers[1]));
@@ -805,7 +683,7 @@ async fn windows(servers: [&Harness; 2], len: Duration) -> [Window; 2] {
 
 /// Waits (bounded) until `h` is backed up on its stalled client: its sends
 /// block and the client falls frames behind. Returns how far behind.
-async fn wait_backed_up(h: &Harness) -> u64 {
+async fn wait_backed_up(h: &TestServer) -> u64 {
     for _ in 0..500 {
         let (_, s) = h.get("/api/stats").await;
         let behind = s["max_frames_behind"].as_u64().unwrap();
@@ -838,8 +716,8 @@ async fn a_stalled_client_does_not_slow_the_solver() {
     // rate leaves out the time a sim thread waited for a core (CPU
     // contention) but keeps any time it slept, which is what a server that
     // blocked on its slow client would do.
-    let a = Harness::start("drum", true, Pacing::Fast).await;
-    let b = Harness::start("drum", true, Pacing::Fast).await;
+    let a = TestServer::start("drum", true, Pacing::Fast).await;
+    let b = TestServer::start("drum", true, Pacing::Fast).await;
     windows([&a, &b], Duration::from_millis(300)).await; // warm-up
     let mut ratios = Vec::new();
     let mut wall_ratios = Vec::new();
@@ -881,8 +759,8 @@ async fn a_stalled_client_does_not_slow_the_solver() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn real_time_pacing_reports_whether_it_keeps_up() {
     let _g = MACHINE.read().await;
-    let h = Harness::start("drum", true, Pacing::RealTime).await;
-    let mut ws = h.ws().await;
+    let h = TestServer::start("drum", true, Pacing::RealTime).await;
+    let mut ws = h.ws("/ws").await;
     // Wait for the measuring window to fill (frames are the clock here).
     let f0 = next_frame(&mut ws).await;
     frame_where(&mut ws, |d| d.sim_time > f0.sim_time + 0.8).await;
@@ -903,27 +781,27 @@ async fn real_time_pacing_reports_whether_it_keeps_up() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn static_client_is_served() {
     let _g = MACHINE.read().await;
-    let h = Harness::paused().await;
+    let h = TestServer::paused("drum").await;
     let r = h.http.get(&h.base).send().await.unwrap();
     assert_eq!(r.status(), StatusCode::OK);
     assert!(r.text().await.unwrap().contains("importmap"));
-    let r = h.http.get(format!("{}/app.js", h.base)).send().await.unwrap();
+    let r = h.http.get(h.url("/app.js")).send().await.unwrap();
     assert_eq!(r.status(), StatusCode::OK);
     // Of web/node_modules only three.js is served (when installed).
     let r = h
         .http
-        .get(format!("{}/node_modules/playwright-core/package.json", h.base))
+        .get(h.url("/node_modules/playwright-core/package.json"))
         .send()
         .await
         .unwrap();
     assert_eq!(r.status(), StatusCode::NOT_FOUND);
-    if root()
+    if repo()
         .join("web/node_modules/three/build/three.module.js")
         .is_file()
     {
         let r = h
             .http
-            .get(format!("{}/node_modules/three/build/three.module.js", h.base))
+            .get(h.url("/node_modules/three/build/three.module.js"))
             .send()
             .await
             .unwrap();
@@ -932,7 +810,7 @@ async fn static_client_is_served() {
     // JSON answers are gzip-compressed when asked for.
     let r = h
         .http
-        .get(format!("{}/api/scene", h.base))
+        .get(h.url("/api/scene"))
         .header("accept-encoding", "gzip")
         .send()
         .await
@@ -944,7 +822,7 @@ async fn static_client_is_served() {
     // CORS is off: no allow-origin header for a foreign origin.
     let r = h
         .http
-        .get(format!("{}/api/health", h.base))
+        .get(h.url("/api/health"))
         .header("origin", "http://evil.example")
         .send()
         .await
@@ -956,8 +834,8 @@ async fn static_client_is_served() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn shutdown_closes_websocket_clients() {
     let _g = MACHINE.read().await;
-    let h = Harness::paused().await;
-    let mut ws = h.ws().await;
+    let h = TestServer::paused("drum").await;
+    let mut ws = h.ws("/ws").await;
     next_frame(&mut ws).await;
     let stalled = stalled_client(h.addr()).await;
     tokio::time::timeout(Duration::from_secs(10), h.stop())
@@ -1065,8 +943,8 @@ fn check_flow_slice(v: &Value, fluid: &Value) -> Vec<f64> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_fluid_scene_streams_a_flow_slice() {
     let _g = MACHINE.read().await;
-    let h = Harness::paused().await;
-    let mut ws = h.ws().await;
+    let h = TestServer::paused("drum").await;
+    let mut ws = h.ws("/ws").await;
     next_frame(&mut ws).await;
     let (s, scene) = h
         .post("/api/scene", json!({"scene": tiny_fluid("tiny_fluid")}))
@@ -1139,7 +1017,7 @@ async fn a_fluid_scene_streams_a_flow_slice() {
     assert!(rate <= 11.0, "at most ~10 Hz: {rate:.1}/s");
 
     // A new client gets the current slice at once.
-    let mut ws2 = h.ws().await;
+    let mut ws2 = h.ws("/ws").await;
     assert!(
         next_text_of(&mut ws2, "flow_slice", Duration::from_secs(10))
             .await
@@ -1164,10 +1042,10 @@ async fn a_fluid_scene_streams_a_flow_slice() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_scene_without_fluid_sends_no_flow_slice() {
     let _g = MACHINE.read().await;
-    let h = Harness::start("drum", true, Pacing::RealTime).await;
+    let h = TestServer::start("drum", true, Pacing::RealTime).await;
     let (_, scene) = h.get("/api/scene").await;
     assert!(scene["fluid"].is_null());
-    let mut ws = h.ws().await;
+    let mut ws = h.ws("/ws").await;
     let mut texts = Vec::new();
     let t0 = tokio::time::Instant::now();
     let mut frames = 0;
@@ -1195,14 +1073,14 @@ async fn flow_slice_sampling_costs_little_against_the_solver() {
     use drape::run::flow_slice::FlowSlice;
     use drape::serve::sim_thread::FLOW_SLICE_PERIOD;
     let _g = MACHINE.write().await;
-    let h = Harness::start("canopy_fixed", false, Pacing::RealTime).await;
+    let h = TestServer::start("canopy_fixed", false, Pacing::RealTime).await;
     let (_, scene) = h.get("/api/scene").await;
     let cells = &scene["fluid"]["cells"];
     let want = (cells[0].as_u64().unwrap() * cells[2].as_u64().unwrap()) as usize;
     // The same scene, stepped and sampled here: the ratio of the two costs
     // is what matters, not which thread pays them.
     let mut session = drape::run::session::Session::new(
-        drape::scene::load(&root().join("scenes/canopy_fixed.json")).expect("canopy_fixed loads"),
+        drape::scene::load(&repo().join("scenes/canopy_fixed.json")).expect("canopy_fixed loads"),
     );
     session.step_n(50); // warm-up: one fluid step
     let (sample_s, step_s, steps, fluid, len) = {
