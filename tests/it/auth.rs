@@ -13,28 +13,17 @@ use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 
 use drape::run::frame;
 use drape::serve::auth::Viewers;
-use drape::serve::sim_thread::{Pacing, RunnerOptions};
-use drape::serve::{self, Config, Server};
+use drape::serve::sim_thread::Pacing;
+use drape::serve::{self, Config};
 
-use crate::common::repo;
+use crate::common::{TestServer, get_json, json_of};
 
-fn config(addr: &str, tag: &str) -> Config {
-    let root = repo();
-    let mut cfg = Config::new(root.join("scenes"), root.join("scenes/drum.json"));
+/// The paused drum on `addr` (`TestServer::spawn` gives it a fresh
+/// recordings folder).
+fn config(addr: &str) -> Config {
+    let mut cfg = TestServer::config("drum", false, Pacing::RealTime);
     cfg.addr = addr.parse().unwrap();
-    cfg.runner = RunnerOptions {
-        running: false,
-        pacing: Pacing::RealTime,
-    };
-    let dir = std::env::temp_dir().join(format!("drape-auth-{}-{tag}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    cfg.recordings_dir = dir;
     cfg
-}
-
-/// `http://127.0.0.1:PORT` of a server (bound to loopback or to all).
-fn base(s: &Server) -> String {
-    format!("http://127.0.0.1:{}", s.addr.port())
 }
 
 async fn call(
@@ -50,13 +39,11 @@ async fn call(
     if let Some(t) = auth {
         req = req.bearer_auth(t);
     }
-    let r = req.send().await.expect("request");
-    let status = r.status();
-    (status, r.json().await.expect("a JSON answer"))
+    json_of(req).await
 }
 
 async fn get(url: &str) -> (StatusCode, Value) {
-    call(reqwest::Method::GET, url, None, None).await
+    get_json(&reqwest::Client::new(), url).await
 }
 
 /// Reads until the first binary (frame) message; the stats text message
@@ -112,12 +99,16 @@ fn mutating_calls() -> Vec<(reqwest::Method, &'static str, Value)> {
 /// (header or query) the call goes through. Viewing stays open.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn off_loopback_a_token_is_required_for_every_mutating_route() {
-    let server = serve::spawn(config("0.0.0.0:0", "token")).await.expect("starts");
-    let token = server.token.clone().expect("a token is generated off loopback");
+    let server = TestServer::spawn(config("0.0.0.0:0")).await;
+    let token = server
+        .server()
+        .token
+        .clone()
+        .expect("a token is generated off loopback");
     assert_eq!(token.len(), 32);
-    let url = server.control_url().unwrap();
+    let url = server.server().control_url().unwrap();
     assert!(url.ends_with(&format!("/?token={token}")), "{url}");
-    let b = base(&server);
+    let b = &server.base;
     let before = get(&format!("{b}/api/scene")).await.1;
     for (method, path, body) in mutating_calls() {
         let (s, v) = call(method.clone(), &format!("{b}{path}"), Some(body.clone()), None).await;
@@ -169,25 +160,25 @@ async fn off_loopback_a_token_is_required_for_every_mutating_route() {
     assert_eq!(v["steps"], 4);
     let (_, who) = get(&format!("{b}/api/session?token={token}")).await;
     assert_eq!(who["role"], "controller");
-    server.shutdown().await.unwrap();
+    server.stop().await;
 }
 
 /// On loopback with no flags everyone controls (as before); a configured
 /// token applies there too; `--viewers token` closes viewing as well.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn loopback_is_open_and_viewers_token_closes_viewing() {
-    let open = serve::spawn(config("127.0.0.1:0", "open")).await.unwrap();
-    assert!(open.token.is_none() && open.control_url().is_none());
-    let (_, who) = get(&format!("{}/api/session", base(&open))).await;
+    let open = TestServer::spawn(config("127.0.0.1:0")).await;
+    assert!(open.server().token.is_none() && open.server().control_url().is_none());
+    let (_, who) = get(&format!("{}/api/session", open.base)).await;
     assert_eq!(who["role"], "controller");
     assert_eq!(who["token_required"], false);
-    open.shutdown().await.unwrap();
+    open.stop().await;
 
-    let mut cfg = config("127.0.0.1:0", "viewers");
+    let mut cfg = config("127.0.0.1:0");
     cfg.access.token = Some("a-long-enough-token-1".into());
     cfg.access.viewers = Viewers::Token;
-    let s = serve::spawn(cfg).await.unwrap();
-    let b = base(&s);
+    let s = TestServer::spawn(cfg).await;
+    let b = &s.base;
     assert_eq!(get(&format!("{b}/api/stats")).await.0, StatusCode::UNAUTHORIZED);
     assert_eq!(get(&format!("{b}/api/health")).await.0, StatusCode::OK);
     let (st, _) = call(
@@ -198,7 +189,7 @@ async fn loopback_is_open_and_viewers_token_closes_viewing() {
     )
     .await;
     assert_eq!(st, StatusCode::OK);
-    let ws = format!("ws://127.0.0.1:{}/ws", s.addr.port());
+    let ws = s.ws_url("/ws");
     let refused = tokio_tungstenite::connect_async(ws.as_str()).await;
     assert!(refused.is_err(), "no token: no stream");
     let (mut ok, _) = tokio_tungstenite::connect_async(format!("{ws}?token=a-long-enough-token-1"))
@@ -206,9 +197,9 @@ async fn loopback_is_open_and_viewers_token_closes_viewing() {
         .expect("with the token");
     first_binary(&mut ok).await;
     let _ = ok.close(None).await;
-    s.shutdown().await.unwrap();
+    s.stop().await;
 
-    let mut bad = config("127.0.0.1:0", "short");
+    let mut bad = config("127.0.0.1:0");
     bad.access.token = Some("short".into());
     let err = serve::spawn(bad).await.expect_err("a short token is refused");
     assert!(err.to_string().starts_with("--token:"), "{err}");
@@ -219,26 +210,20 @@ async fn loopback_is_open_and_viewers_token_closes_viewing() {
 /// page's own origin accepted.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn wrong_host_and_wrong_origin_are_refused() {
-    let mut cfg = config("127.0.0.1:0", "host");
+    let mut cfg = config("127.0.0.1:0");
     cfg.access.allow_hosts = vec!["drape.example".into()];
-    let s = serve::spawn(cfg).await.unwrap();
-    let b = base(&s);
-    let client = reqwest::Client::new();
+    let s = TestServer::spawn(cfg).await;
+    let b = &s.base;
+    let client = &s.http;
     for (host, want) in [
         ("evil.example", StatusCode::FORBIDDEN),
         ("evil.example:80", StatusCode::FORBIDDEN),
         ("drape.example", StatusCode::OK),
         ("localhost", StatusCode::OK),
     ] {
-        let r = client
-            .get(format!("{b}/api/health"))
-            .header("host", host)
-            .send()
-            .await
-            .unwrap();
-        assert_eq!(r.status(), want, "Host: {host}");
+        let (st, v) = json_of(client.get(format!("{b}/api/health")).header("host", host)).await;
+        assert_eq!(st, want, "Host: {host}");
         if want == StatusCode::FORBIDDEN {
-            let v: Value = r.json().await.unwrap();
             assert!(v["error"].as_str().unwrap().starts_with("Host:"), "{v}");
         }
     }
@@ -252,7 +237,7 @@ async fn wrong_host_and_wrong_origin_are_refused() {
         .unwrap();
     assert_eq!(r.status(), StatusCode::FORBIDDEN);
     assert_eq!(get(&format!("{b}/api/recordings")).await.1, json!([]));
-    let ws = format!("ws://127.0.0.1:{}/ws", s.addr.port());
+    let ws = s.ws_url("/ws");
     let mut req = ws.as_str().into_client_request().unwrap();
     req.headers_mut()
         .insert("origin", "http://evil.example".parse().unwrap());
@@ -261,11 +246,11 @@ async fn wrong_host_and_wrong_origin_are_refused() {
         "foreign origin"
     );
     let mut req = ws.as_str().into_client_request().unwrap();
-    let own = format!("http://127.0.0.1:{}", s.addr.port());
+    let own = s.base.clone();
     req.headers_mut().insert("origin", own.parse().unwrap());
     let (mut c, _) = tokio_tungstenite::connect_async(req).await.expect("own origin");
     let _ = c.close(None).await;
-    s.shutdown().await.unwrap();
+    s.stop().await;
 }
 
 /// Caps: one WebSocket over the limit is 503; a burst of mutating calls
@@ -273,14 +258,14 @@ async fn wrong_host_and_wrong_origin_are_refused() {
 /// the mesh, before and after building, and the running scene stays.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn clients_rate_and_scene_size_are_capped() {
-    let mut cfg = config("127.0.0.1:0", "caps");
+    let mut cfg = config("127.0.0.1:0");
     cfg.limits.max_ws_clients = 1;
     cfg.limits.scene_max_verts = 50;
     cfg.access.mutation_burst = 4.0;
     cfg.access.mutations_per_s = 0.01;
-    let s = serve::spawn(cfg).await.unwrap();
-    let b = base(&s);
-    let ws = format!("ws://127.0.0.1:{}/ws", s.addr.port());
+    let s = TestServer::spawn(cfg).await;
+    let b = &s.base;
+    let ws = s.ws_url("/ws");
     let (mut first, _) = tokio_tungstenite::connect_async(ws.as_str()).await.unwrap();
     first_binary(&mut first).await;
     match tokio_tungstenite::connect_async(ws.as_str()).await {
@@ -311,7 +296,7 @@ async fn clients_rate_and_scene_size_are_capped() {
     assert_eq!(st, StatusCode::TOO_MANY_REQUESTS, "{v}");
     assert!(v["error"].as_str().unwrap().starts_with("rate:"), "{v}");
     assert_eq!(get(&format!("{b}/api/scene")).await.1["scene_gen"], 2);
-    s.shutdown().await.unwrap();
+    s.stop().await;
 }
 
 /// `GET /ws?frame=compact`: kind 2, 52 + 6 n bytes, every vertex within
@@ -319,8 +304,8 @@ async fn clients_rate_and_scene_size_are_capped() {
 /// unknown kind is a 400.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn compact_frames_are_kind_2_and_within_the_error_bound() {
-    let s = serve::spawn(config("127.0.0.1:0", "compact")).await.unwrap();
-    let b = base(&s);
+    let s = TestServer::spawn(config("127.0.0.1:0")).await;
+    let b = &s.base;
     call(
         reqwest::Method::POST,
         &format!("{b}/api/control"),
@@ -328,7 +313,7 @@ async fn compact_frames_are_kind_2_and_within_the_error_bound() {
         None,
     )
     .await;
-    let ws = format!("ws://127.0.0.1:{}/ws", s.addr.port());
+    let ws = s.ws_url("/ws");
     let next = |mut c: tokio_tungstenite::WebSocketStream<_>| async move {
         loop {
             let m = tokio::time::timeout(Duration::from_secs(30), c.next())
@@ -409,5 +394,5 @@ async fn compact_frames_are_kind_2_and_within_the_error_bound() {
         Err(tokio_tungstenite::tungstenite::Error::Http(r)) => assert_eq!(r.status(), 400),
         other => panic!("unknown frame kind is a 400: {other:?}"),
     }
-    s.shutdown().await.unwrap();
+    s.stop().await;
 }

@@ -22,10 +22,15 @@ pub fn drape() -> Command {
 
 /// Runs `drape ARGS` (which must succeed) and parses its stdout as JSON.
 pub fn drape_json(args: &[&str]) -> serde_json::Value {
-    let out = drape().args(args).output().unwrap();
+    stdout_json(drape().args(args))
+}
+
+/// Runs `cmd` (which must succeed) and parses its stdout as JSON.
+pub fn stdout_json(cmd: &mut Command) -> serde_json::Value {
+    let out = cmd.output().unwrap();
     assert!(
         out.status.success(),
-        "drape {args:?} failed: {}",
+        "{cmd:?} failed: {}",
         String::from_utf8_lossy(&out.stderr)
     );
     serde_json::from_slice(&out.stdout)

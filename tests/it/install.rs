@@ -2,15 +2,14 @@
 //! (no `scenes/`, no `web/` next to it) finds its scenes and its web client
 //! inside itself.
 
-use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::Duration;
 
 use futures_util::StreamExt;
 use tokio_tungstenite::tungstenite::Message;
 
-use crate::common::repo;
+use crate::common::{TestServer, drape, repo, stdout_json};
 
 /// A fresh empty folder under the system's temp dir.
 fn empty_dir(tag: &str) -> PathBuf {
@@ -22,7 +21,7 @@ fn empty_dir(tag: &str) -> PathBuf {
 
 /// `drape` started in `dir`.
 fn drape_in(dir: &PathBuf) -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_drape"));
+    let mut c = drape();
     c.current_dir(dir);
     c
 }
@@ -42,12 +41,7 @@ fn shipped_scenes() -> Vec<String> {
 #[test]
 fn run_by_name_and_scenes_work_from_an_empty_folder() {
     let dir = empty_dir("run");
-    let out = drape_in(&dir)
-        .args(["run", "drum", "--duration", "0.05", "--json"])
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = stdout_json(drape_in(&dir).args(["run", "drum", "--duration", "0.05", "--json"]));
     assert_eq!(v["scene"], "drum");
     assert_eq!(v["stable"], true);
     assert!(v["steps"].as_u64().unwrap() > 10, "{v}");
@@ -68,8 +62,8 @@ fn run_by_name_and_scenes_work_from_an_empty_folder() {
         assert!(line.trim_end().ends_with(desc.trim()), "{name}: {line}");
     }
 
-    let out = drape_in(&dir).args(["scenes", "--json"]).output().unwrap();
-    let list: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).unwrap();
+    let list = stdout_json(drape_in(&dir).args(["scenes", "--json"]));
+    let list = list.as_array().expect("a JSON array");
     let names: Vec<&str> = list.iter().map(|e| e["name"].as_str().unwrap()).collect();
     assert_eq!(names, shipped_scenes());
     assert!(
@@ -81,63 +75,25 @@ fn run_by_name_and_scenes_work_from_an_empty_folder() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// A `drape serve` child; killed when dropped, so a failing test leaves no server.
-struct ServeChild(Child);
-
-impl Drop for ServeChild {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-/// Starts `drape serve ARGS --addr 127.0.0.1:0` in `dir`; returns it and the
-/// `http://…` base its "listening on" line names.
-fn serve_in(dir: &PathBuf, args: &[&str]) -> (ServeChild, String) {
-    let mut child = drape_in(dir)
-        .arg("serve")
-        .args(args)
-        .args(["--addr", "127.0.0.1:0"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let stdout = child.stdout.take().unwrap();
-    let child = ServeChild(child);
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stdout).lines() {
-            let Ok(line) = line else { break };
-            if let Some(url) = line.strip_prefix("listening on ") {
-                let _ = tx.send(url.to_string());
-            }
-        }
-    });
-    let base = rx
-        .recv_timeout(Duration::from_secs(120))
-        .expect("a 'listening on' line within 120 s");
-    (child, base)
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn serve_from_an_empty_folder_has_its_client_scenes_and_stream() {
     let dir = empty_dir("serve");
-    let (_child, base) = serve_in(&dir, &[]);
-    let http = reqwest::Client::new();
+    let server = TestServer::child(&dir, &[]);
+    let http = &server.http;
 
-    let page = http.get(&base).send().await.unwrap();
+    let page = http.get(&server.base).send().await.unwrap();
     assert_eq!(page.status(), 200);
     assert_eq!(page.headers()["content-type"], "text/html; charset=utf-8");
     let html = page.text().await.unwrap();
     assert!(html.contains("importmap") && html.contains("app.js"), "{html}");
-    let app = http.get(format!("{base}/app.js")).send().await.unwrap();
+    let app = http.get(server.url("/app.js")).send().await.unwrap();
     assert_eq!(app.status(), 200);
     assert_eq!(app.headers()["content-type"], "text/javascript; charset=utf-8");
     let three_installed = repo()
         .join("web/node_modules/three/build/three.module.js")
         .is_file();
     let three = http
-        .get(format!("{base}/node_modules/three/build/three.module.js"))
+        .get(server.url("/node_modules/three/build/three.module.js"))
         .send()
         .await
         .unwrap();
@@ -146,31 +102,16 @@ async fn serve_from_an_empty_folder_has_its_client_scenes_and_stream() {
     } else {
         assert!(html.contains("three.js was not embedded"));
     }
-    let missing = http.get(format!("{base}/no-such-file.js")).send().await.unwrap();
+    let missing = http.get(server.url("/no-such-file.js")).send().await.unwrap();
     assert_eq!(missing.status(), 404);
 
-    let scenes: Vec<String> = http
-        .get(format!("{base}/api/scenes"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
-    assert_eq!(scenes, shipped_scenes());
-    let scene: serde_json::Value = http
-        .get(format!("{base}/api/scene"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let (_, scenes) = server.get("/api/scenes").await;
+    assert_eq!(scenes, serde_json::json!(shipped_scenes()));
+    let (_, scene) = server.get("/api/scene").await;
     assert_eq!(scene["name"], "drum", "the default scene");
     let n_verts = scene["n_verts"].as_u64().unwrap();
 
-    let ws_url = format!("{}/ws", base.replacen("http://", "ws://", 1));
-    let (mut ws, _) = tokio_tungstenite::connect_async(ws_url).await.unwrap();
+    let mut ws = server.ws("/ws").await;
     let bytes = loop {
         let msg = tokio::time::timeout(Duration::from_secs(60), ws.next())
             .await
@@ -187,30 +128,24 @@ async fn serve_from_an_empty_folder_has_its_client_scenes_and_stream() {
     assert_eq!(bytes.len(), 28 + 12 * n_verts as usize);
 
     // A scene loads by name over REST though no scenes/ folder is here.
-    let r = http
-        .post(format!("{base}/api/scene"))
-        .json(&serde_json::json!({"name": "square_drum"}))
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status(), 200, "{}", r.text().await.unwrap());
+    let (s, v) = server
+        .post("/api/scene", serde_json::json!({"name": "square_drum"}))
+        .await;
+    assert_eq!(s, 200, "{v}");
     #[cfg(feature = "rerun")]
     {
         // Recordings go to ./recordings, created when first needed.
         assert!(!dir.join("recordings").exists());
         for action in ["start", "stop"] {
-            let r = http
-                .post(format!("{base}/api/record"))
-                .json(&serde_json::json!({"action": action}))
-                .send()
-                .await
-                .unwrap();
-            assert_eq!(r.status(), 200, "{action}: {}", r.text().await.unwrap());
+            let (s, v) = server
+                .post("/api/record", serde_json::json!({"action": action}))
+                .await;
+            assert_eq!(s, 200, "{action}: {v}");
         }
         let rrd = std::fs::read_dir(dir.join("recordings")).unwrap().count();
         assert_eq!(rrd, 1);
     }
-    drop(_child);
+    drop(server);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -226,26 +161,32 @@ async fn serve_web_dir_reads_the_client_from_disk_on_every_request() {
         serde_json::from_str(drape::scene::builtin::get("square_drum").unwrap().text).unwrap();
     mine["name"] = serde_json::json!("mine");
     std::fs::write(scenes.join("mine.json"), mine.to_string()).unwrap();
-    let (_child, base) = serve_in(&dir, &["mine", "--web", "client", "--scenes", "scenes"]);
-    let http = reqwest::Client::new();
-    let get = |url: String| {
-        let http = http.clone();
-        async move { http.get(url).send().await.unwrap().text().await.unwrap() }
+    let server = TestServer::child(&dir, &["mine", "--web", "client", "--scenes", "scenes"]);
+    let page = || async {
+        server
+            .http
+            .get(&server.base)
+            .send()
+            .await
+            .unwrap()
+            .text()
+            .await
+            .unwrap()
     };
-    assert!(get(base.clone()).await.contains("first"));
+    assert!(page().await.contains("first"));
     std::fs::write(web.join("index.html"), "<!doctype html><p>second</p>").unwrap();
-    assert!(
-        get(base.clone()).await.contains("second"),
-        "an edit shows on reload"
-    );
-    let list: Vec<String> = serde_json::from_str(&get(format!("{base}/api/scenes")).await).unwrap();
-    assert!(
-        list.contains(&"mine".to_string()) && list.contains(&"drum".to_string()),
-        "{list:?}"
-    );
-    let scene: serde_json::Value = serde_json::from_str(&get(format!("{base}/api/scene")).await).unwrap();
+    assert!(page().await.contains("second"), "an edit shows on reload");
+    let (_, list) = server.get("/api/scenes").await;
+    let list: Vec<&str> = list
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|n| n.as_str())
+        .collect();
+    assert!(list.contains(&"mine") && list.contains(&"drum"), "{list:?}");
+    let (_, scene) = server.get("/api/scene").await;
     assert_eq!(scene["name"], "mine");
-    drop(_child);
+    drop(server);
     let _ = std::fs::remove_dir_all(&dir);
 }
 

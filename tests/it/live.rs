@@ -2,7 +2,7 @@
 //! timing assertions (the machine is shared and noisy): the figures are
 //! checked against each other and against `drape run --json`.
 
-use crate::common::{drape, drape_json};
+use crate::common::{drape, drape_json, stdout_json};
 
 fn f(v: &serde_json::Value, key: &str) -> f64 {
     v[key]
@@ -16,21 +16,15 @@ fn f(v: &serde_json::Value, key: &str) -> f64 {
 fn live_report_runs_the_built_in_scenes_from_anywhere() {
     let dir = std::env::temp_dir().join(format!("drape-live-anywhere-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let out = drape()
-        .current_dir(&dir)
-        .args([
-            "bench",
-            "live",
-            "--scenes",
-            "youngs_modulus",
-            "--duration",
-            "0.01",
-            "--json",
-        ])
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = stdout_json(drape().current_dir(&dir).args([
+        "bench",
+        "live",
+        "--scenes",
+        "youngs_modulus",
+        "--duration",
+        "0.01",
+        "--json",
+    ]));
     let row = &v.as_array().expect("a JSON array")[0];
     assert_eq!(row["scene"], "youngs_modulus");
     assert_eq!(row["file"], "youngs_modulus (built in)", "{row}");
