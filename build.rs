@@ -87,10 +87,8 @@ fn web_assets(web: &Path, out: &Path) -> String {
         )
         .unwrap();
     }
-    let web_canon = web.canonicalize().unwrap_or_else(|_| web.to_path_buf());
     for path in &three_files {
-        let rel = path.strip_prefix(&web_canon).unwrap_or(path);
-        let url = format!("/{}", rel.display()).replace('\\', "/");
+        let url = three_url(&three, path);
         writeln!(
             code,
             "    ({url:?}, include_bytes!({:?})),",
@@ -106,6 +104,26 @@ fn web_assets(web: &Path, out: &Path) -> String {
     .unwrap();
     writeln!(code, "pub const THREE_EMBEDDED: bool = {embedded};").unwrap();
     code
+}
+
+/// The URL of a three.js file: `/node_modules/three/` and its path below
+/// the three.js folder. The files were found by their canonical paths, so
+/// the path is taken below the canonical three.js folder: when
+/// `web/node_modules` (or `three` in it) is a symlink, canonical paths lie
+/// outside `web/`, but the URL must still be the one the page's import map
+/// names. A file outside that folder cannot be served under it: the build
+/// stops, naming the file.
+fn three_url(three: &Path, file: &Path) -> String {
+    let three_canon = three.canonicalize().unwrap_or_else(|_| three.to_path_buf());
+    match file.strip_prefix(&three_canon) {
+        Ok(rel) => format!("/node_modules/three/{}", rel.display()).replace('\\', "/"),
+        Err(_) => panic!(
+            "build.rs: three.js file {} is not inside {} (canonical {}): cannot give it a URL under /node_modules/three/",
+            file.display(),
+            three.display(),
+            three_canon.display()
+        ),
+    }
 }
 
 /// The three.js files the client imports (`three` → `build/three.module.js`,

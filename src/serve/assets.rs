@@ -22,6 +22,11 @@ pub fn get(path: &str) -> Option<&'static [u8]> {
         .map(|(_, bytes)| *bytes)
 }
 
+/// The URL paths of every embedded file.
+pub fn paths() -> impl Iterator<Item = &'static str> {
+    files::WEB_ASSETS.iter().map(|(p, _)| *p)
+}
+
 /// The `Content-Type` of a file by its extension.
 pub fn content_type(path: &str) -> &'static str {
     match path.rsplit_once('.').map(|(_, ext)| ext) {
@@ -63,6 +68,16 @@ mod tests {
         assert_eq!(content_type("/app.js"), "text/javascript; charset=utf-8");
         assert_eq!(content_type("/index.html"), "text/html; charset=utf-8");
         assert!(get("/Cargo.toml").is_none() && get("/../Cargo.toml").is_none());
+        // Every URL is a path below the client's folder, whatever the
+        // folder's symlinks (a symlinked node_modules once gave
+        // `//work/…` URLs that no import map names).
+        for p in paths() {
+            assert!(p.starts_with('/') && !p.starts_with("//"), "{p}");
+            assert!(!p.contains("/../") && !p.contains('\\'), "{p}");
+            if p.contains("node_modules") {
+                assert!(p.starts_with("/node_modules/three/"), "{p}");
+            }
+        }
         if THREE_EMBEDDED {
             assert!(get("/node_modules/three/build/three.module.js").is_some());
             assert!(get("/node_modules/three/build/three.core.js").is_some());
