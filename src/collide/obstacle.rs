@@ -191,13 +191,7 @@ impl Obstacle {
                 half_extents,
                 axes,
             } => {
-                let r = sub(p, center);
-                let loc = [dot(r, axes[0]), dot(r, axes[1]), dot(r, axes[2])];
-                let q = [
-                    loc[0].abs() - half_extents[0],
-                    loc[1].abs() - half_extents[1],
-                    loc[2].abs() - half_extents[2],
-                ];
+                let (loc, q) = box_frame(p, center, half_extents, axes);
                 let o = [q[0].max(0.0), q[1].max(0.0), q[2].max(0.0)];
                 let lo = norm(o);
                 let n_loc = if lo > 0.0 {
@@ -235,14 +229,13 @@ impl Obstacle {
                 // Extrusion of the 2-D ellipse distance d2 over the slab
                 // |z − z_mid| ≤ height/2, with both offset inwards by the rim
                 // radius and the result offset back out (a rounded rim).
-                let (dx, dy) = (p[0] - center[0], p[1] - center[1]);
-                let dz = p[2] - (center[2] - 0.5 * height);
-                let sz = sign(dz);
-                let wy = dz.abs() - 0.5 * height + rim;
-                let rho = ((dx / a).powi(2) + (dy / b).powi(2)).sqrt();
+                let t = TablePoint::of(p, center, [a, b], height);
+                let (dx, dy, rho) = (t.dx, t.dy, t.rho);
+                let sz = sign(t.dz);
+                let wy = t.wy(height, rim);
                 // Inside the ellipse the distance to it is at least (1 − ρ) b_min
                 // (support functions of E and ρE): the top face decides alone.
-                let wx_max = -(1.0 - rho) * a.min(b) + rim;
+                let wx_max = t.wx_max(rim);
                 if rho < 1.0 && wx_max <= 0.0 && wx_max <= wy {
                     return (wy - rim, [0.0, 0.0, sz]);
                 }
@@ -319,12 +312,10 @@ impl Obstacle {
                 // The table lies in the slab below its top and in the
                 // ellipse's cylinder, outside of which the distance is at
                 // least (ρ − 1) b_min (as in `far`).
-                let (dx, dy) = (p[0] - center[0], p[1] - center[1]);
-                let rho = len2(dx / semi_axes[0], dy / semi_axes[1]);
+                let t = TablePoint::of(p, center, semi_axes, height);
                 let above = p[2] - center[2];
                 let below = center[2] - height - p[2];
-                let out = (rho - 1.0) * semi_axes[0].min(semi_axes[1]);
-                positive_or_none(above.max(below).max(out))
+                positive_or_none(above.max(below).max(t.out))
             }
         }
     }
@@ -344,9 +335,7 @@ impl Obstacle {
                 half_extents,
                 axes,
             } => {
-                let r = sub(p, center);
-                let loc = [dot(r, axes[0]), dot(r, axes[1]), dot(r, axes[2])];
-                let q = [0, 1, 2].map(|k| loc[k].abs() - half_extents[k]);
+                let (loc, q) = box_frame(p, center, half_extents, axes);
                 // Outside exactly one face's slab: the normal is that face's
                 // while q_k stays positive and the others negative (each
                 // moves by at most the displacement).
@@ -367,13 +356,10 @@ impl Obstacle {
                 // gradient is at most 1/b_min) and so are wy and dz. A move
                 // by δ keeps them while δ < −wx_max, 2δ < wy − wx_max and
                 // δ < |dz| (the side); then ρ < 1 follows from wx_max < 0.
-                let (dx, dy) = (p[0] - center[0], p[1] - center[1]);
-                let dz = p[2] - (center[2] - 0.5 * height);
-                let wy = dz.abs() - 0.5 * height + rim;
-                let rho = ((dx / a).powi(2) + (dy / b).powi(2)).sqrt();
-                let wx_max = -(1.0 - rho) * a.min(b) + rim;
-                let clear = (-wx_max).min(0.5 * (wy - wx_max)).min(dz.abs());
-                (rho < 1.0 && clear > 0.0).then_some((if dz >= 0.0 { 1 } else { 2 }, clear))
+                let t = TablePoint::of(p, center, [a, b], height);
+                let wx_max = t.wx_max(rim);
+                let clear = (-wx_max).min(0.5 * (t.wy(height, rim) - wx_max)).min(t.dz.abs());
+                (t.rho < 1.0 && clear > 0.0).then_some((if t.dz >= 0.0 { 1 } else { 2 }, clear))
             }
         }
     }
@@ -434,6 +420,68 @@ impl Obstacle {
 }
 
 /// `v` when positive, else −∞ (a bound that only holds outside).
+/// `p` in a box's frame: its coordinates along the box's axes from the
+/// centre, and how far each lies outside the box's slab along that axis
+/// (negative inside), m.
+#[inline]
+fn box_frame(
+    p: [f64; 3],
+    center: [f64; 3],
+    half_extents: [f64; 3],
+    axes: [[f64; 3]; 3],
+) -> ([f64; 3], [f64; 3]) {
+    let r = sub(p, center);
+    let loc = [dot(r, axes[0]), dot(r, axes[1]), dot(r, axes[2])];
+    let q = [0, 1, 2].map(|k| loc[k].abs() - half_extents[k]);
+    (loc, q)
+}
+
+/// `p` in an elliptic table's frame, where its distance, its flat regions
+/// and its lower bound all start.
+#[derive(Debug, Clone, Copy)]
+struct TablePoint {
+    /// Offset from the centre in the horizontal plane, m.
+    dx: f64,
+    dy: f64,
+    /// Height above the table slab's mid-plane, m.
+    dz: f64,
+    /// (dx, dy) lies on the ellipse ρE (ρ < 1 inside the table's ellipse E).
+    rho: f64,
+    /// (ρ − 1) b_min: outside E a lower bound of the distance to it, inside
+    /// minus a lower bound of the distance to its boundary (support
+    /// functions of E and ρE).
+    out: f64,
+}
+
+impl TablePoint {
+    #[inline]
+    fn of(p: [f64; 3], center: [f64; 3], [a, b]: [f64; 2], height: f64) -> Self {
+        let (dx, dy) = (p[0] - center[0], p[1] - center[1]);
+        let rho = len2(dx / a, dy / b);
+        Self {
+            dx,
+            dy,
+            dz: p[2] - (center[2] - 0.5 * height),
+            rho,
+            out: (rho - 1.0) * a.min(b),
+        }
+    }
+
+    /// The slab's signed distance |dz| − height/2, offset inwards by the
+    /// rim radius, m.
+    #[inline]
+    fn wy(&self, height: f64, rim: f64) -> f64 {
+        self.dz.abs() - 0.5 * height + rim
+    }
+
+    /// The ellipse's bound `out`, offset inwards by the rim radius, m: the
+    /// largest the rim-offset 2-D distance can be inside E.
+    #[inline]
+    fn wx_max(&self, rim: f64) -> f64 {
+        self.out + rim
+    }
+}
+
 fn positive_or_none(v: f64) -> f64 {
     if v > 0.0 { v } else { f64::NEG_INFINITY }
 }
