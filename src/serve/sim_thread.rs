@@ -40,6 +40,10 @@
 //! deadline, drops debts above [`MAX_LAG`], and
 //! [`Stats::keeping_real_time`] turns false. Paused, the thread blocks on the
 //! command channel and moves only by `step` commands (manual stepping).
+//!
+//! This file is the thread's loop, its pacing and its command handling; what
+//! the stats measure (and their JSON) is in `stats.rs`, the Rerun recording
+//! and live stream the thread feeds in `recorder.rs`.
 
 use std::path::PathBuf;
 use std::sync::{Arc, mpsc};
