@@ -34,6 +34,14 @@ use crate::fluid::{Fluid, FluidError, FluidParams, FluidReport};
 use crate::sim::mesh::Mesh;
 use crate::sim::{Trip, World};
 
+/// A velocity component faster than this many times the undisturbed
+/// stream stops a coupled run ([`Trip::RunawayFlow`]). The parachutes'
+/// flows stay below about 2.5 times the stream (edges and vent jets); a
+/// reverse flow through an open face or a drifting canopy grew to 5 and
+/// 10 times it before anything non-finite showed
+/// (docs/parachute_opening.md, "Past the scene's duration").
+pub const FLOW_SPEED_LIMIT: f64 = 10.0;
+
 /// Which vertices of a canopy mesh are what.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CanopyRoles {
@@ -319,7 +327,7 @@ impl Coupling {
         {
             return self.stop(world);
         }
-        if let Some(trip) = self.box_trip(world) {
+        if let Some(trip) = self.box_trip(world).or_else(|| self.flow_trip(world)) {
             world.stop_with(trip);
             return false;
         }
@@ -393,7 +401,9 @@ impl Coupling {
 
     /// The stop margin of face `face`, m. On an open face (inflow or
     /// outflow) it is the reach of the exchange's delta stencil (2 h for
-    /// Peskin's 4-point kernel), plus the outflow buffer on an outflow face:
+    /// Peskin's 4-point kernel), plus the outflow buffer on an outflow face
+    /// when the buffer acts ([`Fluid::outflow_buffer_active`]: it relaxes
+    /// toward a non-zero stream):
     /// a marker closer than that has its stencil cut by the face (or
     /// reaching into the buffer), so an artificial condition (the
     /// prescribed inflow, the outflow's zero gradient, the buffer's
@@ -405,7 +415,10 @@ impl Coupling {
         let h = self.fluid.cell_size();
         let reach = self.spec.ib.kernel.reach_cells();
         match p.faces[face] {
-            crate::fluid::Boundary::Outflow => (reach + p.outflow_buffer) * h,
+            crate::fluid::Boundary::Outflow if self.fluid.outflow_buffer_active() => {
+                (reach + p.outflow_buffer) * h
+            }
+            crate::fluid::Boundary::Outflow => reach * h,
             crate::fluid::Boundary::Inflow(_) => reach * h,
             crate::fluid::Boundary::Wall | crate::fluid::Boundary::Slip => 0.0,
         }
@@ -436,6 +449,29 @@ impl Coupling {
             condition: self.fluid.params().faces[face].name(),
             inside,
             margin,
+        })
+    }
+
+    /// The stop of a runaway flow: a velocity component above
+    /// [`FLOW_SPEED_LIMIT`] times the undisturbed stream's speed. A held
+    /// body (`canopy_fixed`) has no strain for the guard to see, so before
+    /// this nothing stopped such a run until the flow was non-finite. No
+    /// limit without a stream (still air gives no scale).
+    fn flow_trip(&self, world: &World) -> Option<Trip> {
+        let u = self.fluid.stream_velocity();
+        let stream = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
+        let limit = FLOW_SPEED_LIMIT * stream;
+        if !(limit > 0.0) {
+            return None;
+        }
+        let speed = self.fluid.max_speed();
+        // A NaN speed is left to the projection's non-finite check.
+        (speed > limit).then_some(Trip::RunawayFlow {
+            step: world.state.step,
+            time: world.state.t,
+            speed,
+            stream,
+            limit,
         })
     }
 
@@ -629,7 +665,7 @@ impl Coupling {
     /// current frame (the inflow speed; with `frame: "payload"` the
     /// payload's airspeed at the last fluid step), m/s.
     pub fn stream_speed(&self) -> f64 {
-        let v = Self::stream_velocity_of(self.fluid.params());
+        let v = self.fluid.stream_velocity();
         let a = self.stream_axis();
         v[0] * a[0] + v[1] * a[1] + v[2] * a[2]
     }

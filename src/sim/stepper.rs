@@ -41,6 +41,17 @@ pub enum Trip {
         inside: f64,
         margin: f64,
     },
+    /// The flow of a fluid scene ran away: its fastest velocity component
+    /// (`speed`, m/s) passed `limit` (m/s, a multiple of the undisturbed
+    /// stream's speed `stream`) at time `time` (s). With the fabric held
+    /// nothing else trips before the flow turns non-finite.
+    RunawayFlow {
+        step: u64,
+        time: f64,
+        speed: f64,
+        stream: f64,
+        limit: f64,
+    },
 }
 
 impl std::fmt::Display for Trip {
@@ -78,6 +89,19 @@ impl std::fmt::Display for Trip {
                      (fluid.frame \"payload\")"
                 )
             }
+            Trip::RunawayFlow {
+                step,
+                time,
+                speed,
+                stream,
+                limit,
+            } => write!(
+                f,
+                "runaway flow in the fluid box: a velocity component of {speed:.1} m/s at t = \
+                 {time:.4} s (step {step}), above the limit of {limit:.1} m/s ({:.0} times the \
+                 stream's {stream:.2} m/s); last good state kept",
+                limit / stream
+            ),
         }
     }
 }

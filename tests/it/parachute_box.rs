@@ -284,3 +284,105 @@ fn a_bad_outflow_buffer_is_named() {
         );
     }
 }
+
+/// The default z tunnel at 10 m/s.
+const TUNNEL: &str = r#", "inflow_speed": 10.0"#;
+
+/// A held disk (every vertex pinned, as in `canopy_fixed`) in a small
+/// box; `fluid_fields` go into the fluid block (leading comma).
+fn held_disk(fluid_fields: &str) -> scene::Scene {
+    let json = format!(
+        r#"{{"name": "held_disk", "mesh": {{"kind": "disk", "radius": 0.3, "rings": 3}}, "pin": {{"all": true}},
+           "integrator": {{"scheme": "rk4", "dt": 0.001}},
+           "fluid": {{"cells": [8, 8, 12], "cell_size": 0.1, "origin": [-0.4, -0.4, -0.5]{fluid_fields}}}, "output": {{"fps": 100}}}}"#
+    );
+    scene::parse_str(&json, "test.json", Path::new(".")).unwrap()
+}
+
+/// A held body has no strain for the guard to see: a runaway flow used to
+/// run on until it was non-finite. A velocity component above
+/// `FLOW_SPEED_LIMIT` times the stream now stops the run through the same
+/// trip as fabric leaving the box, naming the speed, the time and the
+/// limit; the last good state is kept and stepping on does nothing. The
+/// same held disk with its ordinary flow runs on.
+#[test]
+fn a_runaway_flow_past_a_held_body_stops_the_run_naming_the_speed() {
+    use drape::fluid::coupling::FLOW_SPEED_LIMIT;
+    let mut calm = Session::new(held_disk(TUNNEL));
+    let frames = run_frames(&mut calm, 0.1);
+    assert!(calm.world.stable, "{:?}", calm.world.trip);
+    assert_eq!(frames.len(), 10);
+    let fastest = calm.coupling.as_ref().unwrap().fluid.max_speed();
+    assert!(fastest < 3.0 * 10.0, "ordinary flow {fastest} m/s");
+    // The same flow with one jet of 15 times the stream in the wake.
+    let mut s = Session::new(held_disk(TUNNEL));
+    run_frames(&mut s, 0.05);
+    let t_good = s.world.state.t;
+    s.coupling.as_mut().unwrap().fluid.set_velocity(|c, x| {
+        let jet = c == 2 && x[0].abs() < 0.1 && x[1].abs() < 0.1 && x[2] > 0.3;
+        if jet { 150.0 } else { 10.0 }
+    });
+    run_frames(&mut s, 0.2);
+    let Some(Trip::RunawayFlow {
+        time,
+        speed,
+        stream,
+        limit,
+        ..
+    }) = s.world.trip
+    else {
+        panic!("no runaway-flow stop: {:?}", s.world.trip);
+    };
+    assert!(!s.world.stable);
+    assert_eq!((stream, limit), (10.0, FLOW_SPEED_LIMIT * 10.0));
+    assert!(speed > limit, "{speed} ≤ {limit}");
+    assert!(
+        time >= t_good && time < t_good + 0.011,
+        "t = {time}, last good {t_good}"
+    );
+    assert_eq!(s.world.state.t, t_good, "the last good state is kept");
+    let step = s.world.state.step;
+    assert!(!s.step_n(10).stable);
+    assert_eq!(s.world.state.step, step);
+    // The client's badge reads "stopped" for a text naming the fluid box.
+    let text = s.world.trip.unwrap().to_string();
+    for want in [
+        "runaway flow in the fluid box",
+        "m/s",
+        "t = ",
+        "10 times the stream",
+    ] {
+        assert!(text.contains(want), "{want:?} not in {text:?}");
+    }
+    s.reset();
+    assert!(s.world.stable && s.world.trip.is_none());
+}
+
+/// The outflow face's stop margin counts the buffer only where the buffer
+/// acts: with a stream to relax toward. Without one (no inflow, still air)
+/// it is the stencil's reach alone.
+#[test]
+fn the_outflow_margin_counts_the_buffer_only_when_it_acts() {
+    let z_hi = 5;
+    let with_stream = Session::new(held_disk(&format!(r#"{TUNNEL}, "outflow_buffer": 3"#)));
+    let cp = with_stream.coupling.as_ref().unwrap();
+    assert!(cp.fluid.outflow_buffer_active());
+    assert!(
+        (cp.box_margin(z_hi) - 0.5).abs() < 1e-12,
+        "{}",
+        cp.box_margin(z_hi)
+    );
+    let still = Session::new(held_disk(
+        r#", "outflow_buffer": 3, "initial_velocity": [0, 0, 0],
+           "faces": {"x_lo": "slip", "x_hi": "slip", "y_lo": "slip", "y_hi": "slip", "z_lo": "outflow", "z_hi": "outflow"}"#,
+    ));
+    let cp = still.coupling.as_ref().unwrap();
+    assert!(!cp.fluid.outflow_buffer_active());
+    for f in [4, z_hi] {
+        assert!(
+            (cp.box_margin(f) - 0.2).abs() < 1e-12,
+            "face {f}: {}",
+            cp.box_margin(f)
+        );
+    }
+}

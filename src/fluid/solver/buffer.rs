@@ -19,8 +19,9 @@
 //! carried through the buffer at the stream speed decays by
 //! exp(−∫λ dt) = exp(−BUFFER_DECAY / 3) ≈ 2 %. Unconditionally stable
 //! (0 ≤ a/(1 + a) < 1), no allocation, fixed nodes untouched. The target
-//! U is the inflow velocity (it follows a change of frame) or, without an
-//! inflow face, the initial velocity.
+//! U is [`Fluid::stream_velocity`]: the inflow velocity, or without an
+//! inflow face the initial velocity; both follow a change of frame
+//! (`Fluid::shift_frame`). A zero target leaves the buffer inert.
 
 use super::{Boundary, Fluid};
 
@@ -36,10 +37,7 @@ impl Fluid {
         if cells <= 0.0 {
             return;
         }
-        let target = self
-            .params
-            .inflow_velocity()
-            .unwrap_or(self.params.initial_velocity);
+        let target = self.stream_velocity();
         let speed = (target[0] * target[0] + target[1] * target[1] + target[2] * target[2]).sqrt();
         let (h, n) = (self.g.h, self.g.n);
         let len = cells * h;

@@ -22,6 +22,15 @@ impl Default for DeltaStencil {
     }
 }
 
+/// `x.floor() as i64` for a finite `x` (|x| < 2⁶³) without the library
+/// call `f64::floor` is on baseline x86-64: truncate, then step down where
+/// truncation rounded a negative non-integer up. The same integer.
+#[inline(always)]
+fn floor_i64(x: f64) -> i64 {
+    let t = x as i64;
+    if (t as f64) > x { t - 1 } else { t }
+}
+
 /// Peskin's 4-point smoothed delta (Peskin 2002, eq. 6.27), `r` in cells.
 pub fn peskin4(r: f64) -> f64 {
     let a = r.abs();
@@ -78,7 +87,7 @@ impl Fluid {
         let mut base = [0i64; 3];
         let mut w1 = [[0.0; 4]; 3];
         for ax in 0..3 {
-            base[ax] = gc[ax].floor() as i64 - 1;
+            base[ax] = floor_i64(gc[ax]) - 1;
             for o in 0..4 {
                 w1[ax][o] = phi(gc[ax] - (base[ax] + o as i64) as f64);
             }
@@ -122,10 +131,28 @@ impl Fluid {
     }
 
     /// Interpolates component `c` through a stencil, m/s.
+    ///
+    /// Four running sums (node n into sum n mod 4), added pairwise at the
+    /// end: one sum of up to 64 terms is a chain of dependent additions,
+    /// and the exchange's Gauss–Seidel sweeps call this for every point and
+    /// component in every sweep (session 12: the sweeps were a fifth of the
+    /// cross parachute's coupled step). The order is fixed, so the result
+    /// does not depend on anything but the stencil and the field.
     pub fn interpolate(&self, c: usize, st: &DeltaStencil) -> f64 {
-        (0..st.len)
-            .map(|n| st.weight[n] * self.vel[c][st.idx[n] as usize])
-            .sum()
+        let vel = &self.vel[c];
+        let (idx, weight) = (&st.idx[..st.len], &st.weight[..st.len]);
+        let mut acc = [0.0; 4];
+        let mut quads_i = idx.chunks_exact(4);
+        let mut quads_w = weight.chunks_exact(4);
+        for (i4, w4) in (&mut quads_i).zip(&mut quads_w) {
+            for l in 0..4 {
+                acc[l] += w4[l] * vel[i4[l] as usize];
+            }
+        }
+        for (l, (&i, &w)) in quads_i.remainder().iter().zip(quads_w.remainder()).enumerate() {
+            acc[l] += w * vel[i as usize];
+        }
+        (acc[0] + acc[1]) + (acc[2] + acc[3])
     }
 
     /// Adds the momentum `impulse` (N·s, component c) to the fluid through a
@@ -170,5 +197,72 @@ impl Fluid {
             }
         }
         u
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{Fluid, FluidParams};
+    use super::*;
+
+    #[test]
+    fn floor_i64_is_the_floor() {
+        for x in [
+            -3.0,
+            -2.5,
+            -1.0,
+            -0.999,
+            -1e-300,
+            -0.0,
+            0.0,
+            1e-300,
+            0.5,
+            1.0,
+            2.999,
+            17.0,
+            1e15 + 0.5,
+        ] {
+            assert_eq!(floor_i64(x), x.floor() as i64, "{x}");
+        }
+    }
+
+    /// The four-sum interpolation equals the plain ordered sum to
+    /// rounding, for full stencils and for ones cut by the box (lengths
+    /// that are not a multiple of 4).
+    #[test]
+    fn interpolation_is_the_weighted_sum() {
+        let mut fluid = Fluid::new(FluidParams {
+            cells: [6, 5, 7],
+            cell_size: 0.1,
+            origin: [0.0; 3],
+            ..FluidParams::default()
+        })
+        .unwrap();
+        fluid.set_velocity(|c, x| (c as f64 + 1.0) * (3.0 * x[0]).sin() + x[1] * x[2] - 0.7 * x[2]);
+        let mut st = DeltaStencil::default();
+        let mut lens = Vec::new();
+        for (k, x) in [
+            [0.31, 0.24, 0.33],
+            [0.02, 0.03, 0.35],
+            [0.58, 0.01, 0.69],
+            [0.06, 0.06, 0.06],
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            for c in 0..3 {
+                assert!(fluid.delta_stencil(c, x, &mut st), "point {k}");
+                lens.push(st.len);
+                let plain: f64 = (0..st.len)
+                    .map(|n| st.weight[n] * fluid.velocity(c)[st.idx[n] as usize])
+                    .sum();
+                let fast = fluid.interpolate(c, &st);
+                assert!(
+                    (fast - plain).abs() <= 1e-14 * plain.abs().max(1.0),
+                    "{fast} vs {plain}"
+                );
+            }
+        }
+        assert!(lens.contains(&64) && lens.iter().any(|l| l % 4 != 0), "{lens:?}");
     }
 }

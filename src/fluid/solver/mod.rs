@@ -103,6 +103,10 @@ pub struct Fluid {
     momentum_wall_s: [f64; 2],
     /// The transform solver (`PressureSolver::Fft`), else `None`.
     spectral: Option<spectral::Spectral>,
+    /// Sum of the [`Fluid::shift_frame`] velocity changes, m/s: the
+    /// undisturbed stream without an inflow face is the initial velocity
+    /// plus this ([`Fluid::stream_velocity`]).
+    frame_shift: [f64; 3],
     time: f64,
 }
 
@@ -234,6 +238,7 @@ impl Fluid {
             momentum_wall_s: [0.0; 2],
             spectral: (params.pressure_solver == PressureSolver::Fft)
                 .then(|| spectral::Spectral::new(g.n, &params.faces)),
+            frame_shift: [0.0; 3],
             time: 0.0,
             params,
         };
@@ -323,7 +328,30 @@ impl Fluid {
                 }
             }
         }
+        for c in 0..3 {
+            self.frame_shift[c] += dv[c];
+        }
         Ok(())
+    }
+
+    /// The undisturbed stream in the current frame, m/s: the inflow face's
+    /// velocity, or without one the initial velocity shifted by every
+    /// [`Fluid::shift_frame`] since (the outflow buffer's target).
+    pub fn stream_velocity(&self) -> [f64; 3] {
+        self.params.inflow_velocity().unwrap_or_else(|| {
+            let u0 = self.params.initial_velocity;
+            std::array::from_fn(|c| u0[c] + self.frame_shift[c])
+        })
+    }
+
+    /// Whether the outflow buffer acts: `outflow_buffer` > 0 cells, an
+    /// outflow face, and a non-zero stream to relax toward (a still stream
+    /// leaves the buffer inert, see `buffer.rs`).
+    pub fn outflow_buffer_active(&self) -> bool {
+        let u = self.stream_velocity();
+        self.params.outflow_buffer > 0.0
+            && self.params.faces.contains(&Boundary::Outflow)
+            && u.iter().any(|&x| x != 0.0)
     }
 
     /// Pressure at cell centres after the last projection, Pa (x fastest).
