@@ -10,14 +10,15 @@
 //! of `scenes/parachute_cross.json` (coupled, as `drape run` steps it;
 //! `DRAPE_BENCH_CHUTE_S=0.2` shortens it and extrapolates), once per pressure
 //! solver, with the coupling's own split of the wall time: the reference
-//! (`pcg`, fabric RK4 at the paper's ωΔt = 0.1), the transform solve with
+//! (`pcg`, fabric RK4 at the paper's ωΔt = 0.1, implicit viscosity: the
+//! configuration issue 14 set its target against), the transform solve with
 //! that sub-step policy, and the scene as shipped (transform solve, fabric
 //! step chosen by tolerance).
 //! Run: `cargo bench --bench fluid`; `DRAPE_BENCH_SIZES=32,64` limits the sizes.
 
 use drape::fluid::canopy::CrossCanopy;
 use drape::fluid::ib::{IbCoupler, IbParams, Surface, lumped_areas};
-use drape::fluid::{Fluid, FluidParams, PressureSolver};
+use drape::fluid::{Fluid, FluidParams, PressureSolver, ViscosityScheme};
 use drape::run::session::Session;
 use drape::scene::DtChoice;
 use drape::sim::integrate::Scheme;
@@ -48,6 +49,13 @@ fn main() {
     let mut paper = scene.clone();
     paper.scheme = Scheme::Rk4;
     paper.dt = DtChoice::Auto { omega_dt: 0.1 };
+    // The reference as issue 14 measured it (sessions 7-11): also the
+    // implicit viscosity the scenes used before they took the explicit
+    // step (session 12; ν Δt / h² ≈ 6e-6 there).
+    let mut reference = paper.clone();
+    if let Some(f) = reference.fluid.as_mut() {
+        f.params.viscosity_scheme = ViscosityScheme::Implicit;
+    }
     let paper_dt = Session::new(paper.clone()).world.params().dt;
     let shipped = Session::new(scene.clone()).world.params();
     let fabric_dt = shipped.dt;
@@ -147,7 +155,11 @@ fn main() {
         .unwrap_or(1.0);
     let mut pcg_wall = 0.0;
     let runs = [
-        ("pcg, RK4 ωΔt 0.1", PressureSolver::Pcg, &paper),
+        (
+            "pcg, RK4 ωΔt 0.1, implicit viscosity",
+            PressureSolver::Pcg,
+            &reference,
+        ),
         ("fft, RK4 ωΔt 0.1", PressureSolver::Fft, &paper),
         ("fft, as shipped", PressureSolver::Fft, &scene),
     ];

@@ -461,7 +461,7 @@ impl Coupling {
         let u = self.fluid.stream_velocity();
         let stream = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
         let limit = FLOW_SPEED_LIMIT * stream;
-        if !(limit > 0.0) {
+        if limit.is_nan() || limit <= 0.0 {
             return None;
         }
         let speed = self.fluid.max_speed();

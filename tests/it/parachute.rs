@@ -683,10 +683,13 @@ fn tunnel_frame(sc: &mut serde_json::Value) {
 fn a_light_cross_inflates_with_added_mass_and_collapses_without() {
     let mut plateaus = [0.0; 2];
     for (k, added) in [0.0, 2.0].into_iter().enumerate() {
-        // The added-mass correction acts once per fabric sub-step, so it
-        // keeps the light scene's policy (RK4 at the paper's ωΔt = 0.1,
-        // scenes/parachute_cross_light.json); at the shipped cross's
-        // ωΔt = 0.561 the plateau came out 1.18× the folded area.
+        // The added-mass correction acts once per fabric sub-step, and on
+        // this cheap, lighter variant RK4 at ωΔt = 0.561 (the tolerance
+        // policy's step) gave a plateau of 1.18× the folded area, so it
+        // keeps the paper's ωΔt = 0.1. The shipped
+        // scenes/parachute_cross_light.json takes the tolerance policy
+        // since session 12: its area and drag over 0.5–1.5 s agree with
+        // the paper step's within 1 % (docs/parachute_opening.md).
         let mut json = cheap_cross(1e-4, added);
         json["integrator"] = serde_json::json!({"scheme": "rk4", "dt": "auto"});
         let sc = parse(&json.to_string()).unwrap();

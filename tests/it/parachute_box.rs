@@ -292,7 +292,7 @@ const TUNNEL: &str = r#", "inflow_speed": 10.0"#;
 /// box; `fluid_fields` go into the fluid block (leading comma).
 fn held_disk(fluid_fields: &str) -> scene::Scene {
     let json = format!(
-        r#"{{"name": "held_disk", "mesh": {{"kind": "disk", "radius": 0.3, "rings": 3}}, "pin": {{"all": true}},
+        r#"{{"name": "held_disk", "mesh": {{"kind": "disk", "radius": 0.15, "rings": 2}}, "pin": {{"all": true}},
            "integrator": {{"scheme": "rk4", "dt": 0.001}},
            "fluid": {{"cells": [8, 8, 12], "cell_size": 0.1, "origin": [-0.4, -0.4, -0.5]{fluid_fields}}}, "output": {{"fps": 100}}}}"#
     );

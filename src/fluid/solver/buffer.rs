@@ -80,3 +80,42 @@ impl Fluid {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::{Boundary, Fluid, FluidParams};
+
+    /// Without an inflow face the buffer relaxes toward the initial
+    /// velocity; after a change of frame that target is the shifted one
+    /// (it used to stay in the old frame and pull the flow back toward it).
+    #[test]
+    fn the_buffer_target_follows_a_change_of_frame() {
+        let mut fluid = Fluid::new(FluidParams {
+            cells: [4, 4, 8],
+            cell_size: 0.1,
+            origin: [0.0; 3],
+            faces: [
+                Boundary::Slip,
+                Boundary::Slip,
+                Boundary::Slip,
+                Boundary::Slip,
+                Boundary::Outflow,
+                Boundary::Outflow,
+            ],
+            initial_velocity: [0.0, 0.0, 5.0],
+            outflow_buffer: 2.0,
+            ..FluidParams::default()
+        })
+        .unwrap();
+        assert_eq!(fluid.stream_velocity(), [0.0, 0.0, 5.0]);
+        fluid.shift_frame([0.0, 0.0, -2.0]).unwrap();
+        assert_eq!(fluid.stream_velocity(), [0.0, 0.0, 3.0]);
+        assert!(fluid.outflow_buffer_active());
+        fluid.damp_outflow_buffer(0.01);
+        // The uniform stream of the new frame is what the buffer keeps.
+        assert!(fluid.velocity(2).iter().all(|&w| w == 3.0));
+        // A still box has nothing to relax toward: the buffer is inert.
+        fluid.shift_frame([0.0, 0.0, -3.0]).unwrap();
+        assert!(!fluid.outflow_buffer_active());
+    }
+}
