@@ -35,11 +35,13 @@ use crate::sim::mesh::Mesh;
 use crate::sim::{Trip, World};
 
 /// A velocity component faster than this many times the undisturbed
-/// stream stops a coupled run ([`Trip::RunawayFlow`]). The parachutes'
-/// flows stay below about 2.5 times the stream (edges and vent jets); a
-/// reverse flow through an open face or a drifting canopy grew to 5 and
-/// 10 times it before anything non-finite showed
-/// (docs/parachute_opening.md, "Past the scene's duration").
+/// stream stops a coupled run ([`Trip::RunawayFlow`]). The cheap G-11 of
+/// `tests/it/parachute_box.rs` in the shipped configuration stays below
+/// 1.12 times the stream for 1.5 s, a held disk blocking 11 % of a small
+/// box below 3 times (44 % blockage reached 8.7 times); a reverse flow
+/// through an open face or a drifting canopy grew to 5 and 10 times it
+/// before anything non-finite showed (docs/parachute_opening.md, "Past
+/// the scene's duration").
 pub const FLOW_SPEED_LIMIT: f64 = 10.0;
 
 /// Which vertices of a canopy mesh are what.
