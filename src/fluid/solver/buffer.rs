@@ -19,8 +19,9 @@
 //! carried through the buffer at the stream speed decays by
 //! exp(−∫λ dt) = exp(−BUFFER_DECAY / 3) ≈ 2 %. Unconditionally stable
 //! (0 ≤ a/(1 + a) < 1), no allocation, fixed nodes untouched. The target
-//! U is the inflow velocity (it follows a change of frame) or, without an
-//! inflow face, the initial velocity.
+//! U is [`Fluid::stream_velocity`]: the inflow velocity, or without an
+//! inflow face the initial velocity; both follow a change of frame
+//! (`Fluid::shift_frame`). A zero target leaves the buffer inert.
 
 use super::{Boundary, Fluid};
 
@@ -36,10 +37,7 @@ impl Fluid {
         if cells <= 0.0 {
             return;
         }
-        let target = self
-            .params
-            .inflow_velocity()
-            .unwrap_or(self.params.initial_velocity);
+        let target = self.stream_velocity();
         let speed = (target[0] * target[0] + target[1] * target[1] + target[2] * target[2]).sqrt();
         let (h, n) = (self.g.h, self.g.n);
         let len = cells * h;
@@ -80,5 +78,44 @@ impl Fluid {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{Boundary, Fluid, FluidParams};
+
+    /// Without an inflow face the buffer relaxes toward the initial
+    /// velocity; after a change of frame that target is the shifted one
+    /// (it used to stay in the old frame and pull the flow back toward it).
+    #[test]
+    fn the_buffer_target_follows_a_change_of_frame() {
+        let mut fluid = Fluid::new(FluidParams {
+            cells: [4, 4, 8],
+            cell_size: 0.1,
+            origin: [0.0; 3],
+            faces: [
+                Boundary::Slip,
+                Boundary::Slip,
+                Boundary::Slip,
+                Boundary::Slip,
+                Boundary::Outflow,
+                Boundary::Outflow,
+            ],
+            initial_velocity: [0.0, 0.0, 5.0],
+            outflow_buffer: 2.0,
+            ..FluidParams::default()
+        })
+        .unwrap();
+        assert_eq!(fluid.stream_velocity(), [0.0, 0.0, 5.0]);
+        fluid.shift_frame([0.0, 0.0, -2.0]).unwrap();
+        assert_eq!(fluid.stream_velocity(), [0.0, 0.0, 3.0]);
+        assert!(fluid.outflow_buffer_active());
+        fluid.damp_outflow_buffer(0.01);
+        // The uniform stream of the new frame is what the buffer keeps.
+        assert!(fluid.velocity(2).iter().all(|&w| w == 3.0));
+        // A still box has nothing to relax toward: the buffer is inert.
+        fluid.shift_frame([0.0, 0.0, -3.0]).unwrap();
+        assert!(!fluid.outflow_buffer_active());
     }
 }
