@@ -239,15 +239,6 @@ impl Collider {
         }
     }
 
-    /// Lets the self-collision filter leave pairs asleep on its kinetic
-    /// clock (on by default; off looks at every listed pair every step, the
-    /// same result at a higher cost: only to compare and to measure).
-    pub fn set_self_sleep(&mut self, on: bool) {
-        if let Some(sc) = &mut self.self_collider {
-            sc.set_sleep(on);
-        }
-    }
-
     /// Candidate pairs (vertex–triangle, edge–edge) of the last self-collision
     /// broad phase.
     /// Returns ((vertex–triangle, edge–edge) from the hash, (vertex–triangle,
@@ -256,19 +247,6 @@ impl Collider {
         self.self_collider
             .as_ref()
             .map_or(((0, 0), (0, 0)), SelfCollider::candidates)
-    }
-
-    /// (vertex–triangle, edge–edge) pairs of the kept list the last
-    /// self-collision filter pass looked at; the others were asleep on its
-    /// kinetic clock (provably not kept, `self_collision/filter.rs`).
-    pub fn last_self_looked(&self) -> (usize, usize) {
-        self.self_collider.as_ref().map_or((0, 0), SelfCollider::looked)
-    }
-
-    /// Pairs (vertex–triangle plus edge–edge) in the self-collision's kept
-    /// candidate list at its last filter pass (0 without self-collision).
-    pub fn self_listed(&self) -> usize {
-        self.self_collider.as_ref().map_or(0, SelfCollider::listed)
     }
 
     /// Resolves every contact after a step; returns how many changes were

@@ -3,7 +3,6 @@
 //! proximity resolved by a few Gauss–Seidel sweeps.
 
 mod filter;
-mod sleep;
 
 use super::SelfCollisionSpec;
 use super::broad::{Candidates, Prims, swept_boxes};
@@ -17,7 +16,6 @@ use super::obstacle::sign;
 use crate::sim::World;
 use crate::sim::vec3::{add, at, cross, dot, lerp, norm, scale, sub};
 use filter::{Filter, PairCache, compact, remap, run_chunks};
-use sleep::{Sleep, Wake};
 
 /// Sweeps of continuous check + proximity per step (Gauss–Seidel).
 const SELF_ITERS: usize = 4;
@@ -72,17 +70,6 @@ pub(crate) struct SelfCollider {
     vt_keys: Vec<[u32; 2]>,
     ee_keys: Vec<[u32; 2]>,
     cache_scratch: Vec<PairCache>,
-    /// Per listed pair: its wake key on the filter's kinetic clock (see
-    /// `filter::Clock`; −∞: look at it), the clock Γ, and the end-of-step
-    /// positions the last filter pass saw.
-    vt_wake: Vec<Wake>,
-    ee_wake: Vec<Wake>,
-    wake_scratch: Vec<Wake>,
-    sleep: Sleep,
-    /// Pairs the last filter pass looked at (the others slept), of the
-    /// `n_listed` in the list.
-    n_looked: (usize, usize),
-    n_listed: usize,
     /// `list.rebuilds` when the keys were last remapped: the list is also
     /// rebuilt outside `gather` (the re-query in `impact`), and the caches
     /// must follow every rebuild.
@@ -151,12 +138,6 @@ impl SelfCollider {
             vt_keys: Vec::new(),
             ee_keys: Vec::new(),
             cache_scratch: Vec::new(),
-            vt_wake: Vec::new(),
-            ee_wake: Vec::new(),
-            wake_scratch: Vec::new(),
-            sleep: Sleep::default(),
-            n_looked: (0, 0),
-            n_listed: 0,
             keys_gen: u64::MAX,
             vt_flags: Vec::new(),
             ee_flags: Vec::new(),
@@ -196,12 +177,6 @@ impl SelfCollider {
         self.disp.clear();
         self.disp
             .extend((0..world.n_verts()).map(|i| norm(sub(at(x, i), at(xp, i)))));
-        let (clock, restart) = self.sleep.tick(x, xp, &self.disp, self.h);
-        if restart {
-            self.vt_wake.fill(Wake::NONE);
-            self.ee_wake.fill(Wake::NONE);
-        }
-        let xp = &self.x_prev;
         let f = Filter {
             x,
             xp,
@@ -213,22 +188,19 @@ impl SelfCollider {
             edges: &self.edges,
             h: self.h,
             have_prev,
-            clock,
-            q: &self.sleep.q,
         };
-        self.n_looked.0 = run_chunks(
+        run_chunks(
             &self.list.vt,
-            (&mut self.vt_cache, &mut self.vt_wake),
+            &mut self.vt_cache,
             (&mut self.vt_flags, &mut self.vt_dist),
-            |p, c, w| f.filter_vt(p, c, w),
+            |p, c| f.filter_vt(p, c),
         );
-        self.n_looked.1 = run_chunks(
+        run_chunks(
             &self.list.ee,
-            (&mut self.ee_cache, &mut self.ee_wake),
+            &mut self.ee_cache,
             (&mut self.ee_flags, &mut self.ee_dist),
-            |p, c, w| f.filter_ee(p, c, w),
+            |p, c| f.filter_ee(p, c),
         );
-        self.n_listed = self.list.vt.len() + self.list.ee.len();
         let mut n_broad = (0, 0);
         n_broad.0 = compact(
             (&self.list.vt, &self.vt_flags, &self.vt_dist),
@@ -249,12 +221,6 @@ impl SelfCollider {
         self.vt_ccd_seen.resize(self.vt.len(), 0);
         self.ee_ccd_seen.clear();
         self.ee_ccd_seen.resize(self.ee.len(), 0);
-    }
-
-    /// Lets pairs sleep on the filter's kinetic clock (`sleep`; off: every
-    /// listed pair is looked at every step, only to compare and measure).
-    pub(crate) fn set_sleep(&mut self, on: bool) {
-        self.sleep.off = !on;
     }
 
     /// Broad phase: each vertex's swept box (start to end of the step); the
@@ -292,20 +258,6 @@ impl SelfCollider {
                 &mut self.ee_cache,
                 &mut self.cache_scratch,
                 PairCache::NONE,
-            );
-            remap(
-                &self.vt_keys,
-                &self.list.vt,
-                &mut self.vt_wake,
-                &mut self.wake_scratch,
-                Wake::NONE,
-            );
-            remap(
-                &self.ee_keys,
-                &self.list.ee,
-                &mut self.ee_wake,
-                &mut self.wake_scratch,
-                Wake::NONE,
             );
             self.vt_keys.clone_from(&self.list.vt);
             self.ee_keys.clone_from(&self.list.ee);
@@ -609,17 +561,6 @@ impl SelfCollider {
     /// by the distance filter.
     pub(crate) fn candidates(&self) -> ((usize, usize), (usize, usize)) {
         (self.n_broad, (self.vt.len(), self.ee.len()))
-    }
-
-    /// (vertex–triangle, edge–edge) pairs the last filter pass looked at:
-    /// the others slept on the kinetic clock.
-    pub(crate) fn looked(&self) -> (usize, usize) {
-        self.n_looked
-    }
-
-    /// Pairs in the kept candidate list at the last filter pass.
-    pub(crate) fn listed(&self) -> usize {
-        self.n_listed
     }
 
     /// Times the candidate list was built.

@@ -1047,56 +1047,6 @@ fn the_kept_candidate_list_gives_the_same_bits_as_rebuilding_every_step() {
 }
 
 #[test]
-fn sleeping_pairs_give_the_same_bits_as_looking_at_every_pair() {
-    // The filter leaves a listed pair asleep when the motion since its last
-    // look cannot have changed its verdict (far: not kept; near: kept clear
-    // of the thickness): the run must be bit-identical to one that looks at
-    // every listed pair every step, while looking at far fewer.
-    let run = |sleep: bool| {
-        let mut s = Session::new(load("fold.json"));
-        s.collider.as_mut().unwrap().set_self_sleep(sleep);
-        let steps = (0.6 / s.world.params().dt).round() as u64;
-        let (mut contacts, mut looked, mut listed) = (0, 0, 0);
-        for _ in 0..steps {
-            s.step_n(1);
-            let c = s.collider.as_ref().unwrap();
-            contacts += c.last_self_contacts;
-            let (vt, ee) = c.last_self_looked();
-            looked += vt + ee;
-            listed += c.self_listed();
-        }
-        (
-            s.world.state.x.clone(),
-            s.world.state.w.clone(),
-            contacts,
-            looked,
-            listed,
-        )
-    };
-    let (x_on, w_on, c_on, looked_on, listed) = run(true);
-    let (x_off, w_off, c_off, looked_off, _) = run(false);
-    println!(
-        "fold 0.6 s: {c_on} self-contacts; filter looks {looked_on} sleeping vs {looked_off} \
-         looking at every pair ({listed} listed pair-steps)"
-    );
-    assert!(c_on > 0, "no self-contact: the comparison tests nothing");
-    assert_eq!(c_on, c_off);
-    assert_eq!(
-        looked_off, listed,
-        "with sleeping off every listed pair is looked at"
-    );
-    let same = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(p, q)| p.to_bits() == q.to_bits());
-    assert!(
-        same(&x_on, &x_off) && same(&w_on, &w_off),
-        "sleeping changed the run"
-    );
-    assert!(
-        looked_on < looked_off,
-        "sleeping skipped nothing: {looked_on} looks of {looked_off}"
-    );
-}
-
-#[test]
 fn self_collision_gives_the_same_bits_on_one_and_two_threads() {
     // The narrow-phase filter runs on the session's threads in fixed chunks
     // of the candidate list, and the list's rebuilds run their hash queries

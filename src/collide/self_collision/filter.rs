@@ -7,7 +7,6 @@ use rayon::prelude::*;
 
 use super::super::hash::Aabb;
 use super::super::narrow::{Dist, closest_on_triangle};
-use super::sleep::{Clock, Wake};
 use super::{CCD_MARGIN, inner_thickness, segment_gap};
 use crate::sim::vec3::{add, at, between, dot, lerp, norm, scale, sub};
 
@@ -16,7 +15,7 @@ use crate::sim::vec3::{add, at, between, dot, lerp, norm, scale, sub};
 /// distances (1e-15 m here) and of the near-parallel branch of
 /// `closest_segments` (about 1e-7 of an edge length), so the pairs kept are
 /// the ones the exact test keeps.
-pub(super) const CACHE_SLACK: f64 = 1e-6;
+const CACHE_SLACK: f64 = 1e-6;
 
 /// Pairs per chunk of the parallel filter. Fixed, so the chunks (and every
 /// result) do not depend on the thread count; lists shorter than one chunk
@@ -178,31 +177,15 @@ pub(super) struct Filter<'a> {
     pub(super) edges: &'a [[u32; 2]],
     pub(super) h: f64,
     pub(super) have_prev: bool,
-    /// The kinetic clock of this pass and the vertices' motion sums
-    /// (`sleep`).
-    pub(super) clock: Clock,
-    pub(super) q: &'a [f64],
 }
 
 impl Filter<'_> {
-    /// `prune`'s verdict on vertex–triangle pair `[v, t]`: its flags, what
-    /// it learnt of the distances (`Dist`) and whether it looked (false: the
-    /// pair was asleep, `sleep`); `wake` is the pair's sleep, renewed by
-    /// every look.
-    pub(super) fn filter_vt(&self, [v, t]: [u32; 2], cache: &mut PairCache, wake: &mut Wake) -> Verdict {
-        let vt_idx = |t: u32| {
-            let tv = self.tris[t as usize];
-            [v as usize, tv[0] as usize, tv[1] as usize, tv[2] as usize]
-        };
-        if self.clock.asleep(wake, self.q, || vt_idx(t)) {
-            return ASLEEP;
-        }
+    pub(super) fn filter_vt(&self, [v, t]: [u32; 2], cache: &mut PairCache) -> (u8, Dist) {
         if !self.tri_box[t as usize].overlaps(&self.vbox[v as usize]) {
-            // The box test is cheaper than a sleep: such pairs never sleep.
-            *wake = Wake::NONE;
-            return (0, NO_DIST, true);
+            return (0, NO_DIST);
         }
-        let idx = vt_idx(t);
+        let tv = self.tris[t as usize];
+        let idx = [v as usize, tv[0] as usize, tv[1] as usize, tv[2] as usize];
         let closest = |x: &[f64]| {
             let p = at(x, idx[0]);
             let (w, q) = closest_on_triangle(p, at(x, idx[1]), at(x, idx[2]), at(x, idx[3]));
@@ -240,14 +223,12 @@ impl Filter<'_> {
                 (d, d, d >= h_in)
             }
         };
-        // A lower bound of the end distance: the pair's wake key.
-        let lower = if fast { cache.lower_vt(&shape) } else { known };
         let (ccd, d_start) = if self.have_prev {
             let delta = idx.iter().map(|&i| self.disp[i]).fold(0.0, f64::max);
             let reach = 2.0 * delta + CCD_MARGIN * h;
             // The distance at the start is at least the end's less 2δ.
             let far = known - 2.0 * delta > reach + slack
-                || (fast && lower - 2.0 * delta > reach + slack)
+                || (fast && cache.lower_vt(&shape) - 2.0 * delta > reach + slack)
                 || cache.lower_vt(&vt_shape(self.xp, idx)) > reach + slack;
             let d0 = if far { f64::NEG_INFINITY } else { exact(self.xp) };
             (!far && d0 <= reach, d0)
@@ -255,36 +236,17 @@ impl Filter<'_> {
             (false, f64::NEG_INFINITY)
         };
         let flags = filter_flags(d_end < 2.0 * h, ccd, clean);
-        *wake = self.renew(idx, flags, lower);
-        (flags, [known, d_start], true)
+        (flags, [known, d_start])
     }
 
-    /// A looked-at pair's new sleep: none when kept, else from `lower`.
-    #[inline]
-    fn renew(&self, idx: [usize; 4], flags: u8, lower: f64) -> Wake {
-        if flags & KEEP == 0 {
-            self.clock.wake(self.q, idx, lower)
-        } else {
-            Wake::NONE
-        }
-    }
-
-    /// `prune`'s verdict on edge–edge pair `[e, f]` (see `filter_vt`).
-    pub(super) fn filter_ee(&self, [e, f]: [u32; 2], cache: &mut PairCache, wake: &mut Wake) -> Verdict {
-        let ee_idx = || {
-            let (ev, fv) = (self.edges[e as usize], self.edges[f as usize]);
-            [ev[0] as usize, ev[1] as usize, fv[0] as usize, fv[1] as usize]
-        };
-        if self.clock.asleep(wake, self.q, ee_idx) {
-            return ASLEEP;
-        }
+    pub(super) fn filter_ee(&self, [e, f]: [u32; 2], cache: &mut PairCache) -> (u8, Dist) {
         let mut eb = self.edge_box[e as usize];
         eb.inflate(self.h);
         if !eb.overlaps(&self.edge_box[f as usize]) {
-            *wake = Wake::NONE;
-            return (0, NO_DIST, true);
+            return (0, NO_DIST);
         }
-        let idx = ee_idx();
+        let (ev, fv) = (self.edges[e as usize], self.edges[f as usize]);
+        let idx = [ev[0] as usize, ev[1] as usize, fv[0] as usize, fv[1] as usize];
         let h = self.h;
         let slack = CACHE_SLACK * h;
         let h_in = inner_thickness(h);
@@ -316,12 +278,11 @@ impl Filter<'_> {
                 (d, d, gap.contact(h_in, h).is_none())
             }
         };
-        let lower = if fast { cache.lower_ee(&shape) } else { known };
         let (ccd, d_start) = if self.have_prev {
             let delta = idx.iter().map(|&i| self.disp[i]).fold(0.0, f64::max);
             let reach = 2.0 * delta + CCD_MARGIN * h;
             let far = known - 2.0 * delta > reach + slack
-                || (fast && lower - 2.0 * delta > reach + slack)
+                || (fast && cache.lower_ee(&shape) - 2.0 * delta > reach + slack)
                 || cache.lower_ee(&ee_shape(self.xp, idx)) > reach + slack;
             let d0 = if far {
                 f64::NEG_INFINITY
@@ -332,17 +293,9 @@ impl Filter<'_> {
         } else {
             (false, f64::NEG_INFINITY)
         };
-        let flags = filter_flags(d_end < 2.0 * h, ccd, clean);
-        *wake = self.renew(idx, flags, lower);
-        (flags, [known, d_start], true)
+        (filter_flags(d_end < 2.0 * h, ccd, clean), [known, d_start])
     }
 }
-
-/// The verdict on a sleeping pair (`sleep`): not kept, not looked at.
-const ASLEEP: Verdict = (0, NO_DIST, false);
-
-/// A filter verdict: flags, distances, whether the pair was looked at.
-pub(super) type Verdict = (u8, Dist, bool);
 
 /// The filter's flags for a pair that passed the box test: kept if it is
 /// near at the end of the step or needs the continuous check, and, if kept,
@@ -365,49 +318,40 @@ fn filter_flags(near: bool, ccd: bool, clean: bool) -> u8 {
 /// A pair the box test dropped: nothing learnt.
 const NO_DIST: Dist = [f64::NEG_INFINITY; 2];
 
-/// `(flags[k], dist[k]) = verdict(pairs[k], &mut cache[k], &mut wake[k])`
-/// for every listed pair (`dist[k]` only written for the kept ones, the
-/// only ones `compact` reads), in fixed chunks on the session's threads
-/// (each result depends on its pair alone, so the thread count cannot
-/// change it). Returns how many pairs were looked at (not asleep).
+/// `(flags[k], dist[k]) = verdict(pairs[k], &mut cache[k])` for every
+/// listed pair (`dist[k]` only written for the kept ones, the only ones
+/// `compact` reads), in fixed chunks on the session's threads (each result
+/// depends on its pair alone, so the thread count cannot change it).
 pub(super) fn run_chunks(
     pairs: &[[u32; 2]],
-    (cache, wake): (&mut [PairCache], &mut [Wake]),
+    cache: &mut [PairCache],
     (flags, dist): (&mut Vec<u8>, &mut Vec<Dist>),
-    verdict: impl Fn([u32; 2], &mut PairCache, &mut Wake) -> Verdict + Sync,
-) -> usize {
+    verdict: impl Fn([u32; 2], &mut PairCache) -> (u8, Dist) + Sync,
+) {
     flags.clear();
     flags.resize(pairs.len(), 0);
     dist.resize(pairs.len(), NO_DIST);
-    let chunk = |p: &[[u32; 2]], c: &mut [PairCache], w: &mut [Wake], f: &mut [u8], d: &mut [Dist]| {
-        let mut looked = 0;
+    let chunk = |p: &[[u32; 2]], c: &mut [PairCache], f: &mut [u8], d: &mut [Dist]| {
         for k in 0..p.len() {
-            let (flag, dk, look) = verdict(p[k], &mut c[k], &mut w[k]);
-            looked += usize::from(look);
+            let (flag, dk) = verdict(p[k], &mut c[k]);
             f[k] = flag;
             if flag & KEEP != 0 {
                 d[k] = dk;
             }
         }
-        looked
     };
     if pairs.len() <= FILTER_CHUNK {
-        chunk(pairs, cache, wake, flags, dist)
+        chunk(pairs, cache, flags, dist);
     } else {
         pairs
             .par_chunks(FILTER_CHUNK)
-            .zip(
-                cache
-                    .par_chunks_mut(FILTER_CHUNK)
-                    .zip(wake.par_chunks_mut(FILTER_CHUNK)),
-            )
+            .zip(cache.par_chunks_mut(FILTER_CHUNK))
             .zip(
                 flags
                     .par_chunks_mut(FILTER_CHUNK)
                     .zip(dist.par_chunks_mut(FILTER_CHUNK)),
             )
-            .map(|((p, (c, w)), (f, d))| chunk(p, c, w, f, d))
-            .sum()
+            .for_each(|((p, c), (f, d))| chunk(p, c, f, d));
     }
 }
 
