@@ -41,6 +41,9 @@ fn live_report_runs_the_built_in_scenes_from_anywhere() {
 #[test]
 fn live_report_rows_agree_with_drape_run() {
     let scenes = ["youngs_modulus", "wrinkle"];
+    // youngs_modulus keeps the paper's ωΔt; wrinkle picks its step by
+    // tolerance (docs/analysis.md, section 7).
+    let choices = ["omega_dt", "tolerance"];
     let v = drape_json(&[
         "bench",
         "live",
@@ -52,7 +55,7 @@ fn live_report_rows_agree_with_drape_run() {
     ]);
     let rows = v.as_array().expect("a JSON array");
     assert_eq!(rows.len(), scenes.len());
-    for (row, name) in rows.iter().zip(scenes) {
+    for ((row, name), choice) in rows.iter().zip(scenes).zip(choices) {
         assert_eq!(row["scene"], name, "{row}");
         let (sim_time, wall_s, rtf) = (f(row, "sim_time"), f(row, "wall_s"), f(row, "rtf"));
         assert!(wall_s > 0.0 && sim_time > 0.0, "{row}");
@@ -72,7 +75,7 @@ fn live_report_rows_agree_with_drape_run() {
         assert_eq!(row["target_rtf"], 1.5);
         assert_eq!(row["meets_target"], rtf >= 1.5, "{row}");
         assert_eq!(row["stable"], true);
-        assert_eq!(row["step_choice"], "omega_dt");
+        assert_eq!(row["step_choice"], choice, "{row}");
         assert!(
             row["why"]
                 .as_str()
