@@ -378,6 +378,35 @@ fn fixed_disk_drag_matches_the_control_volume_momentum_deficit() {
     );
 }
 
+/// The held body's drag is converged in the fluid time step: the default
+/// case (free slip, D = 8 h, Re = 100, t ∈ [4, 8] D/U) at Courant 0.4
+/// and 0.8 gives the same C_d to within 4 % (measured 3.687 / 3.597, 2.5 %;
+/// ≈ 8 s in debug). This is the first half of
+/// the bisection in docs/parachute_opening.md ("Convergence in the fluid
+/// time step"): the fluid solver and the exchange with still markers
+/// converge in Δt; the parachutes' dependence on `fluid.cfl` comes from
+/// the moving, light fabric between two exchanges.
+#[test]
+fn held_disk_drag_is_converged_in_the_fluid_time_step() {
+    let run = |cfl: f64| {
+        drag::run(&DragCase {
+            t0: 4.0,
+            t1: 8.0,
+            cfl,
+            ..DragCase::default()
+        })
+        .unwrap()
+        .cd
+    };
+    let (fine, coarse) = (run(0.4), run(0.8));
+    eprintln!("held disk C_d at Courant 0.4 / 0.8: {fine:.4} / {coarse:.4}");
+    assert!(fine > 0.5 && fine.is_finite(), "C_d = {fine}");
+    assert!(
+        (fine - coarse).abs() <= 0.04 * fine,
+        "C_d {fine:.4} at Courant 0.4 vs {coarse:.4} at 0.8"
+    );
+}
+
 /// The literature set-up (`literature_disk` / `literature_sphere`: no-slip,
 /// markers about h apart on the body itself, no retraction, tunnel
 /// 6.5 D × 5 D × 5 D) at Re = 20 on D = 4, 6 and 8 h, C_d averaged over
