@@ -64,70 +64,72 @@ impl PairCache {
         at: [0.0; 2],
     };
 
-    /// How far each of the shape's three vectors moved since the cache, squared:
-    /// computed once per pair and step, shared by the square-root-free test
-    /// and the lower bound (which recomputed them).
+    /// Upper bound of a vertex–triangle pair's distance in state `x`: from
+    /// the vertex to the triangle's point at the cached weights (NaN when
+    /// not finite).
     #[inline]
-    fn moves(&self, rel: &[[f64; 3]; 3]) -> [f64; 3] {
-        std::array::from_fn(|j| norm2(sub(rel[j], self.rel[j])))
-    }
-
-    /// Upper bound of a vertex–triangle pair's distance at shape `rel`
-    /// (`vt_shape`): from the vertex to the triangle's point at the cached
-    /// weights, a + u (b − a) + v (c − a) taken relative to the vertex
-    /// (NaN when not finite).
-    #[inline]
-    fn upper_vt(&self, rel: &[[f64; 3]; 3]) -> f64 {
+    fn upper_vt(&self, x: &[f64], idx: [usize; 4]) -> f64 {
         let [u, v] = self.at;
+        let a = at(x, idx[1]);
         let q = add(
-            rel[0],
-            add(scale(sub(rel[1], rel[0]), u), scale(sub(rel[2], rel[0]), v)),
+            a,
+            add(
+                scale(between(x, idx[2], idx[1]), u),
+                scale(between(x, idx[3], idx[1]), v),
+            ),
         );
-        norm(q)
+        norm(sub(at(x, idx[0]), q))
     }
 
-    /// Upper bound of an edge–edge pair's distance at shape `rel`
-    /// (`ee_shape`): between the segments' points at the cached parameters,
-    /// relative to the first segment's start.
+    /// Upper bound of an edge–edge pair's distance in state `x`: between
+    /// the segments' points at the cached parameters.
     #[inline]
-    fn upper_ee(&self, rel: &[[f64; 3]; 3]) -> f64 {
+    fn upper_ee(&self, x: &[f64], idx: [usize; 4]) -> f64 {
         let [s, r] = self.at;
-        norm(sub(scale(rel[0], s), lerp(rel[1], rel[2], r)))
+        let p = lerp(at(x, idx[0]), at(x, idx[1]), s);
+        let q = lerp(at(x, idx[2]), at(x, idx[3]), r);
+        norm(sub(p, q))
     }
 
-    /// Lower bound of a vertex–triangle pair's distance after the shape
-    /// moves `m` (`moves`; NaN or −∞ when nothing is known).
+    /// Lower bound of a vertex–triangle pair's distance at shape `rel`
+    /// (NaN or −∞ when nothing is known).
     #[inline]
-    fn lower_vt(&self, m: &[f64; 3]) -> f64 {
-        self.d - m.iter().copied().fold(0.0, f64::max).sqrt()
+    fn lower_vt(&self, rel: &[[f64; 3]; 3]) -> f64 {
+        let m = (0..3)
+            .map(|j| norm2(sub(rel[j], self.rel[j])))
+            .fold(0.0, f64::max);
+        self.d - m.sqrt()
     }
 
-    /// Lower bound of an edge–edge pair's distance after the shape moves `m`.
+    /// Lower bound of an edge–edge pair's distance at shape `rel`.
     #[inline]
-    fn lower_ee(&self, m: &[f64; 3]) -> f64 {
-        self.d - m[0].sqrt() - m[1].max(m[2]).sqrt()
+    fn lower_ee(&self, rel: &[[f64; 3]; 3]) -> f64 {
+        let m = norm2(sub(rel[1], self.rel[1])).max(norm2(sub(rel[2], self.rel[2])));
+        self.d - norm(sub(rel[0], self.rel[0])) - m.sqrt()
     }
 
-    /// Whether `lower_vt(m) >= t` is certain, told without a square root
+    /// Whether `lower_vt(rel) >= t` is certain, told without a square root
     /// (the filter's hot path waited on them): max |Δ|² ≤ g², g = d − t less
     /// a relative margin far above the round-off of both forms, so this
     /// never says yes where `lower_vt` would say no.
     #[inline]
-    fn clears_vt(&self, m: &[f64; 3], t: f64) -> bool {
+    fn clears_vt(&self, rel: &[[f64; 3]; 3], t: f64) -> bool {
         // NaN propagates (where `f64::max` would drop it): not cleared.
-        let m = m
-            .iter()
-            .fold(0.0, |m, &v| if v > m || v.is_nan() { v } else { m });
+        let m = (0..3)
+            .map(|j| norm2(sub(rel[j], self.rel[j])))
+            .fold(0.0, |m, v| if v > m || v.is_nan() { v } else { m });
         let g = self.gap_to(t);
         g > 0.0 && m <= g * g
     }
 
-    /// Whether `lower_ee(m) >= t` is certain, without a square root:
+    /// Whether `lower_ee(rel) >= t` is certain, without a square root:
     /// (|a| + |b|)² ≤ 2 (|a|² + |b|²) ≤ g².
     #[inline]
-    fn clears_ee(&self, m: &[f64; 3], t: f64) -> bool {
+    fn clears_ee(&self, rel: &[[f64; 3]; 3], t: f64) -> bool {
+        let a = norm2(sub(rel[0], self.rel[0]));
+        let b = norm2(sub(rel[1], self.rel[1])).max(norm2(sub(rel[2], self.rel[2])));
         let g = self.gap_to(t);
-        g > 0.0 && 2.0 * (m[0] + m[1].max(m[2])) <= g * g
+        g > 0.0 && 2.0 * (a + b) <= g * g
     }
 
     /// d − t less 10⁻¹² of their size (thousands of ulps): NaN or ≤ 0 when
@@ -194,7 +196,6 @@ impl Filter<'_> {
         let slack = CACHE_SLACK * h;
         let h_in = inner_thickness(h);
         let shape = vt_shape(self.x, idx);
-        let moves = cache.moves(&shape);
         // NaN bounds (non-finite states) take the exact path. `known` is a
         // lower bound of the distance at the end (or the distance).
         // The square-root-free test first: when it clears, `known` is only
@@ -203,15 +204,15 @@ impl Filter<'_> {
         let far_end = 2.0 * h + slack;
         // `clean`: at least h_in apart at the end (the first proximity
         // look's verdict).
-        let fast = cache.clears_vt(&moves, far_end);
+        let fast = cache.clears_vt(&shape, far_end);
         let (d_end, known, clean) = if fast {
             (f64::INFINITY, far_end, true)
         } else {
-            let lower = cache.lower_vt(&moves);
+            let lower = cache.lower_vt(&shape);
             if lower >= far_end {
                 (f64::INFINITY, lower, true)
             } else if let Some(upper) = (lower >= h_in + slack)
-                .then(|| cache.upper_vt(&shape))
+                .then(|| cache.upper_vt(self.x, idx))
                 .filter(|&u| u < 2.0 * h - slack)
             {
                 // Near but clear of the thickness, by both bounds.
@@ -227,8 +228,8 @@ impl Filter<'_> {
             let reach = 2.0 * delta + CCD_MARGIN * h;
             // The distance at the start is at least the end's less 2δ.
             let far = known - 2.0 * delta > reach + slack
-                || (fast && cache.lower_vt(&moves) - 2.0 * delta > reach + slack)
-                || cache.lower_vt(&cache.moves(&vt_shape(self.xp, idx))) > reach + slack;
+                || (fast && cache.lower_vt(&shape) - 2.0 * delta > reach + slack)
+                || cache.lower_vt(&vt_shape(self.xp, idx)) > reach + slack;
             let d0 = if far { f64::NEG_INFINITY } else { exact(self.xp) };
             (!far && d0 <= reach, d0)
         } else {
@@ -250,17 +251,16 @@ impl Filter<'_> {
         let slack = CACHE_SLACK * h;
         let h_in = inner_thickness(h);
         let shape = ee_shape(self.x, idx);
-        let moves = cache.moves(&shape);
         let far_end = 2.0 * h + slack;
-        let fast = cache.clears_ee(&moves, far_end);
+        let fast = cache.clears_ee(&shape, far_end);
         let (d_end, known, clean) = if fast {
             (f64::INFINITY, far_end, true)
         } else {
-            let lower = cache.lower_ee(&moves);
+            let lower = cache.lower_ee(&shape);
             if lower >= far_end {
                 (f64::INFINITY, lower, true)
             } else if let Some(upper) = (lower >= h_in + slack)
-                .then(|| cache.upper_ee(&shape))
+                .then(|| cache.upper_ee(self.x, idx))
                 .filter(|&u| u < 2.0 * h - slack)
             {
                 // Near but clear of the thickness (so no proximity
@@ -282,8 +282,8 @@ impl Filter<'_> {
             let delta = idx.iter().map(|&i| self.disp[i]).fold(0.0, f64::max);
             let reach = 2.0 * delta + CCD_MARGIN * h;
             let far = known - 2.0 * delta > reach + slack
-                || (fast && cache.lower_ee(&moves) - 2.0 * delta > reach + slack)
-                || cache.lower_ee(&cache.moves(&ee_shape(self.xp, idx))) > reach + slack;
+                || (fast && cache.lower_ee(&shape) - 2.0 * delta > reach + slack)
+                || cache.lower_ee(&ee_shape(self.xp, idx)) > reach + slack;
             let d0 = if far {
                 f64::NEG_INFINITY
             } else {
@@ -431,10 +431,9 @@ mod tests {
             let amp = t * next() * next();
             let moved: [[f64; 3]; 3] =
                 std::array::from_fn(|j| std::array::from_fn(|c| rel[j][c] + amp * (next() - 0.5)));
-            let m = cache.moves(&moved);
             for (k, (clears, lower)) in [
-                (cache.clears_vt(&m, t), cache.lower_vt(&m)),
-                (cache.clears_ee(&m, t), cache.lower_ee(&m)),
+                (cache.clears_vt(&moved, t), cache.lower_vt(&moved)),
+                (cache.clears_ee(&moved, t), cache.lower_ee(&moved)),
             ]
             .into_iter()
             .enumerate()
@@ -453,17 +452,15 @@ mod tests {
             );
         }
         // Unknown caches and NaN shapes clear nothing.
-        let none = PairCache::NONE.moves(&[[0.0; 3]; 3]);
-        assert!(!PairCache::NONE.clears_vt(&none, t));
-        assert!(!PairCache::NONE.clears_ee(&none, t));
+        assert!(!PairCache::NONE.clears_vt(&[[0.0; 3]; 3], t));
+        assert!(!PairCache::NONE.clears_ee(&[[0.0; 3]; 3], t));
         let nan = [[f64::NAN; 3]; 3];
         let c = PairCache {
             d: 1.0,
             rel: [[0.0; 3]; 3],
             at: [0.0; 2],
         };
-        let m = c.moves(&nan);
-        assert!(!c.clears_vt(&m, t) && !c.clears_ee(&m, t));
+        assert!(!c.clears_vt(&nan, t) && !c.clears_ee(&nan, t));
     }
 
     #[test]
@@ -507,16 +504,8 @@ mod tests {
             };
             let exact_ee = segment_gap(&x1, idx).d;
             for (upper, lower, exact) in [
-                (
-                    vt.upper_vt(&vt_shape(&x1, idx)),
-                    vt.lower_vt(&vt.moves(&vt_shape(&x1, idx))),
-                    exact_vt,
-                ),
-                (
-                    ee.upper_ee(&ee_shape(&x1, idx)),
-                    ee.lower_ee(&ee.moves(&ee_shape(&x1, idx))),
-                    exact_ee,
-                ),
+                (vt.upper_vt(&x1, idx), vt.lower_vt(&vt_shape(&x1, idx)), exact_vt),
+                (ee.upper_ee(&x1, idx), ee.lower_ee(&ee_shape(&x1, idx)), exact_ee),
             ] {
                 let tol = 1e-12;
                 assert!(upper >= exact - tol, "upper {upper} below the distance {exact}");
@@ -531,6 +520,6 @@ mod tests {
         assert!(tight > 1000 && checked == 8000, "{tight} tight of {checked}");
         // An unknown cache's points are still points of the primitives.
         let x: Vec<f64> = (0..12).map(|k| k as f64).collect();
-        assert!(PairCache::NONE.upper_ee(&ee_shape(&x, idx)) >= segment_gap(&x, idx).d);
+        assert!(PairCache::NONE.upper_ee(&x, idx) >= segment_gap(&x, idx).d);
     }
 }
