@@ -130,44 +130,24 @@ fn drape_run_reports_fabric_leaving_the_box_as_a_guard_trip() {
 /// status, refuses to step on, and keeps the last good state.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_server_pauses_when_fabric_leaves_the_box_and_says_why() {
-    use drape::serve::sim_thread::{Pacing, RunnerOptions};
-    use drape::serve::{self, Config};
-    let mut cfg = Config::new(repo().join("scenes"), repo().join("scenes").join("drum.json"));
-    cfg.runner = RunnerOptions {
-        running: false,
-        pacing: Pacing::Fast,
-    };
-    cfg.recordings_dir = std::env::temp_dir().join(format!("drape-box-rec-{}", std::process::id()));
-    let server = serve::spawn(cfg).await.expect("server starts");
-    let base = format!("http://{}", server.addr);
-    let http = reqwest::Client::new();
-    let post = |path: &str, body: serde_json::Value| {
-        let r = http.post(format!("{base}{path}")).json(&body).send();
-        async move {
-            let r = r.await.unwrap();
-            let s = r.status();
-            (s, r.json::<serde_json::Value>().await.unwrap())
-        }
-    };
-    let (s, v) = post("/api/scene", serde_json::json!({"scene": short_box_cross()})).await;
+    use crate::common::TestServer;
+    use drape::serve::sim_thread::Pacing;
+    let server = TestServer::start("drum", false, Pacing::Fast).await;
+    let (s, v) = server
+        .post("/api/scene", serde_json::json!({"scene": short_box_cross()}))
+        .await;
     assert!(s.is_success(), "{v}");
     // Manual steps of one frame each until the stop (at most 2 s).
     let mut stats = serde_json::Value::Null;
     for _ in 0..200 {
-        let (s, v) = post(
-            "/api/control",
-            serde_json::json!({"action": "step", "steps": 100}),
-        )
-        .await;
+        let (s, v) = server
+            .post(
+                "/api/control",
+                serde_json::json!({"action": "step", "steps": 100}),
+            )
+            .await;
         assert!(s.is_success(), "{v}");
-        stats = http
-            .get(format!("{base}/api/stats"))
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap();
+        stats = server.stats().await;
         if stats["stable"] == false {
             break;
         }
@@ -185,20 +165,13 @@ async fn the_server_pauses_when_fabric_leaves_the_box_and_says_why() {
         serde_json::json!({"action": "step", "steps": 10}),
         serde_json::json!({"action": "play"}),
     ] {
-        let (s, v) = post("/api/control", body).await;
+        let (s, v) = server.post("/api/control", body).await;
         assert!(s.is_client_error(), "{s} {v}");
         assert!(v["error"].as_str().unwrap().contains("z_hi face"), "{v}");
     }
-    let again: serde_json::Value = http
-        .get(format!("{base}/api/stats"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let again = server.stats().await;
     assert_eq!(again["time"].as_f64().unwrap(), t);
-    server.shutdown().await.expect("clean shutdown");
+    server.stop().await;
 }
 
 /// The shipped tunnel scenes' configuration (`fluid.frame: "payload"` and
