@@ -305,10 +305,16 @@ impl Coupling {
 
     /// Fabric sub-steps the next fluid step would carry at fabric step `dt`.
     pub fn substeps_for(&self, dt: f64) -> u64 {
+        self.substeps_at(dt, self.fluid.max_speed())
+    }
+
+    /// [`Coupling::substeps_for`] with the flow's largest velocity
+    /// component already at hand.
+    fn substeps_at(&self, dt: f64, max_speed: f64) -> u64 {
         match self.spec.substeps {
             Substeps::Fixed(n) => n,
             Substeps::Auto => {
-                let limit = self.fluid.stable_dt();
+                let limit = self.fluid.stable_dt_at(max_speed);
                 if limit.is_finite() && dt > 0.0 {
                     ((limit / dt) * (1.0 + 1e-12)).floor().max(1.0) as u64
                 } else {
@@ -329,12 +335,14 @@ impl Coupling {
         {
             return self.stop(world);
         }
-        if let Some(trip) = self.box_trip(world).or_else(|| self.flow_trip(world)) {
+        // One scan of the flow for the runaway check and the CFL limit.
+        let max_speed = self.fluid.max_speed();
+        if let Some(trip) = self.box_trip(world).or_else(|| self.flow_trip(world, max_speed)) {
             world.stop_with(trip);
             return false;
         }
         let dt = world.params().dt;
-        let n_sub = self.substeps_for(dt);
+        let n_sub = self.substeps_at(dt, max_speed);
         let dt_f = n_sub as f64 * dt;
         let mut rep = FluidStepReport {
             dt_fluid: dt_f,
@@ -458,15 +466,15 @@ impl Coupling {
     /// [`FLOW_SPEED_LIMIT`] times the undisturbed stream's speed. A held
     /// body (`canopy_fixed`) has no strain for the guard to see, so before
     /// this nothing stopped such a run until the flow was non-finite. No
-    /// limit without a stream (still air gives no scale).
-    fn flow_trip(&self, world: &World) -> Option<Trip> {
+    /// limit without a stream (still air gives no scale). `speed`: the
+    /// flow's largest velocity component ([`Fluid::max_speed`]).
+    fn flow_trip(&self, world: &World, speed: f64) -> Option<Trip> {
         let u = self.fluid.stream_velocity();
         let stream = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
         let limit = FLOW_SPEED_LIMIT * stream;
         if limit.is_nan() || limit <= 0.0 {
             return None;
         }
-        let speed = self.fluid.max_speed();
         // A NaN speed is left to the projection's non-finite check.
         (speed > limit).then_some(Trip::RunawayFlow {
             step: world.state.step,

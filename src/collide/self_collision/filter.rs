@@ -407,18 +407,22 @@ pub(super) fn remap<T: Copy>(
 mod tests {
     use super::*;
 
+    /// A seeded xorshift stream of uniform numbers in [0, 1).
+    fn uniform(mut state: u64) -> impl FnMut() -> f64 {
+        move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
     #[test]
     fn the_square_root_free_test_clears_only_what_the_exact_bound_clears() {
         // Caches at random distances and shapes, queried at shapes moved by
         // random amounts around the threshold: `clears_*` implies `lower_*`
         // reaches the threshold, and clears most of what it reaches.
-        let mut state = 0x1234_5678_9abc_def1u64;
-        let mut next = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut next = uniform(0x1234_5678_9abc_def1);
         let t = 0.024;
         let (mut cleared, mut reached) = ([0; 2], [0; 2]);
         for _ in 0..20_000 {
@@ -469,13 +473,8 @@ mod tests {
         // cached points give an upper bound and the cached shape a lower
         // bound of the exact distance, and the upper bound is tight when
         // nothing moved.
-        let mut state = 0x0f1e_2d3c_4b5a_6978u64;
-        let mut next = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut uniform01 = uniform(0x0f1e_2d3c_4b5a_6978);
+        let mut next = || uniform01() - 0.5;
         let idx = [0, 1, 2, 3];
         let (mut tight, mut checked) = (0, 0);
         for round in 0..4000 {

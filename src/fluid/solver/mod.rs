@@ -383,7 +383,13 @@ impl Fluid {
     /// Largest stable step: `cfl · h / max speed`, and for explicit viscosity
     /// also `h²/(6ν)`, s.
     pub fn stable_dt(&self) -> f64 {
-        let mut umax = self.max_speed();
+        self.stable_dt_at(self.max_speed())
+    }
+
+    /// [`Fluid::stable_dt`] for a flow whose largest velocity component is
+    /// `max_speed` ([`Fluid::max_speed`], for a caller that has it), s.
+    pub fn stable_dt_at(&self, max_speed: f64) -> f64 {
+        let mut umax = max_speed;
         for b in &self.params.faces {
             if let Boundary::Inflow(v) = b {
                 umax = v.iter().fold(umax, |m, x| m.max(x.abs()));
